@@ -5,8 +5,8 @@ Stages in order (../shared/DESIGN.md, "The two flows"): keyframes with poses and
 (:mod:`mvrope.objects.fusion`: registration, association, pose graph). Each input stage can be
 replaced by the sequence's ground truth (``--oracle poses``, ``--oracle depth``, ``--oracle
 nocs``, ``--masks gt``), so the object stage is scored alone. Without ``oracle_poses`` the
-dense SLAM (:mod:`mvrope.slam`) gives the keyframes, with the scale factor ``scale`` ("depth" or
-"stereo"; "imu" is not built yet). The NOCS predictor arrives with
+dense SLAM (:mod:`mvrope.slam`) gives the keyframes, with the scale factor ``scale`` ("depth",
+"stereo" or "imu"). The NOCS predictor arrives with
 its own issue; until then a run without ``oracle_nocs`` raises :class:`StageUnavailableError`
 instead of pretending. Without ``oracle_depth`` the oracle path's depth is the sequence's sensor
 depth (noisy) and the SLAM's is its own metric depth.
@@ -50,7 +50,7 @@ fraction of the ground-truth box diagonal (distinct rigid objects cannot be that
 
 
 SCALE_SOURCES: tuple[str, ...] = ("depth", "stereo", "imu")
-BUILT_SCALE_SOURCES: tuple[str, ...] = ("depth", "stereo")
+BUILT_SCALE_SOURCES: tuple[str, ...] = ("depth", "stereo", "imu")
 
 
 class StageUnavailableError(ConfigError):
@@ -63,7 +63,7 @@ class RunConfig:
     maps from the ground truth; masks : "gt" (the sequence's instance masks and labels) or a folder
     with NNNN_mask.png and NNNN_meta.txt per frame (the sequence-folder layout); keyframe_every :
     every N-th frame is a keyframe under oracle_poses (the SLAM chooses its own); scale : the
-    SLAM's scale factor ("depth" or "stereo"; "imu" not built yet); seed : seeds all randomness."""
+    SLAM's scale factor ("depth", "stereo" or "imu"); seed : seeds all randomness."""
 
     oracle_poses: bool = False
     oracle_depth: bool = False

@@ -1,7 +1,8 @@
 """``mvrope run SEQ --out OUT``: the pipeline on a sequence folder; writes OUT/ (CONTRACT.md).
 
 Without ``--oracle poses`` the dense SLAM estimates the keyframes with the ``--scale`` factor
-(``depth`` or ``stereo``; ``imu`` is not built yet). Until the NOCS predictor arrives with its
+(``depth``: sensor depth; ``stereo``: the right images; ``imu``: the IMU readings, monocular
+colour otherwise). Until the NOCS predictor arrives with its
 issue, ``--oracle nocs`` is required; without ``--oracle depth`` the sensor depth (oracle poses)
 or the SLAM's own depth is used.
 """
@@ -26,8 +27,8 @@ def register(sub) -> None:
                    help="replace a stage by the sequence's ground truth (repeatable): poses (SLAM), "
                         "depth (noiseless depth), nocs (NOCS predictor)")
     p.add_argument("--scale", choices=("depth", "stereo", "imu"), default="depth",
-                   help="the SLAM's metric scale source: depth (sensor depth) or stereo (right images); "
-                        "imu is not built yet")
+                   help="the SLAM's metric scale source: depth (sensor depth), stereo (right images) or "
+                        "imu (imu.csv with monocular colour)")
     p.add_argument("--masks", default="gt", metavar="gt|DIR",
                    help="instance masks: gt (the sequence's) or a folder of NNNN_mask.png + NNNN_meta.txt")
     p.add_argument("--keyframe-every", type=int, default=5, metavar="N", help="every N-th frame is a keyframe (5)")

@@ -339,15 +339,39 @@ class BAResult:
     cost_final: float
     pose_covariance: np.ndarray | None
     iterations: int
+    extra: object = None
+
+
+def _with_extra(S: np.ndarray, g: np.ndarray, cost: float, problem: BAProblem, lin: Linearization, extra):
+    """The reduced camera system extended by extra terms over the poses and their own variables
+    (see :func:`bundle_adjust`)."""
+    if extra is None:
+        return S, g, cost
+    H_x, g_x, cost_x = extra.linearize(problem.T_cam_world, lin.free_index)
+    F6 = len(g)
+    H_x = H_x.copy()
+    H_x[:F6, :F6] += S
+    g_x = g_x.copy()
+    g_x[:F6] += g
+    return H_x, g_x, cost + cost_x
 
 
 def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: bool = True,
-                  covariance: bool = True) -> BAResult:
+                  covariance: bool = True, extra=None) -> BAResult:
     """Levenberg-Marquardt on the problem: each iteration linearises once and retries the solve
     with more damping until the cost drops (at most 4 tries). ``use_schur=False`` solves the
     full system instead (same steps, slower). ``covariance=False`` skips the final
     linearisation that only the covariance needs (pose_covariance is then None; cost_final is
-    the accepted step's cost, the same number)."""
+    the accepted step's cost, the same number).
+
+    ``extra`` adds terms over the poses and variables of their own (the IMU's,
+    :class:`mvrope.slam.scale_imu.ImuTerms`): an object with ``n_extra``,
+    ``linearize(T_cam_world, free_index) -> (H, g, cost)`` over (free pose xi, own variables),
+    ``retract(dz) -> extra`` and ``error(T_cam_world) -> cost``; they join the reduced camera
+    system (Schur path only) and the returned ``extra`` is at the solution. The covariance is
+    then the poses' marginal."""
+    if extra is not None and not use_schur:
+        raise ValueError("extra terms need the Schur-complement solver")
     lm = config.lm_init
     cost0 = None
     accepted = 0
@@ -355,20 +379,30 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
     cost_last = None
     for _ in range(config.iterations):
         lin = linearize(problem, config)
-        cost0 = lin.cost if cost0 is None else cost0
-        cost_last = lin.cost if cost_last is None else cost_last
         if use_schur:
             S, g, couplings = schur_system(problem, lin)
+            S, g, lin_cost = _with_extra(S, g, lin.cost, problem, lin, extra)
+        else:
+            lin_cost = lin.cost
+        cost0 = lin_cost if cost0 is None else cost0
+        cost_last = lin_cost if cost_last is None else cost_last
+        F6 = len(lin.gp)
         for _try in range(4):
             if use_schur:
-                dxi = _cholesky_solve(_damped(S, lm, config.ep), g) if len(g) else g
+                step = _cholesky_solve(_damped(S, lm, config.ep), g) if len(g) else g
+                dxi = step[:F6]
                 dd = back_substitute(problem, lin, couplings, dxi)
             else:
                 dxi, dd = solve_full(problem, lin, lm, config.ep)
             candidate = apply_step(problem, dxi, dd)
             new_cost = total_cost(candidate, candidate.T_cam_world, candidate.inv_depth, config)
-            if new_cost <= lin.cost:
+            extra_candidate = None
+            if extra is not None:
+                extra_candidate = extra.retract(step[F6:])
+                new_cost += extra_candidate.error(candidate.T_cam_world)
+            if new_cost <= lin_cost:
                 problem = candidate
+                extra = extra_candidate if extra is not None else None
                 cost_last = new_cost
                 lm = max(lm / 3, 1e-7)
                 accepted += 1
@@ -378,9 +412,13 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
             break
     if not covariance:
         if cost_last is None:
-            cost_last = cost0 = total_cost(problem, problem.T_cam_world, problem.inv_depth, config)
-        return BAResult(problem, float(cost0), float(cost_last), None, accepted)
+            cost_last = cost0 = total_cost(problem, problem.T_cam_world, problem.inv_depth, config) + (
+                extra.error(problem.T_cam_world) if extra is not None else 0.0)
+        return BAResult(problem, float(cost0), float(cost_last), None, accepted, extra)
     lin = linearize(problem, config)
-    S, _, _ = schur_system(problem, lin)
-    cov = np.linalg.inv(_damped(S, 0.0, config.ep)) if len(S) else S
-    return BAResult(problem, float(cost0 if cost0 is not None else lin.cost), float(lin.cost), cov, accepted)
+    S, g, _ = schur_system(problem, lin)
+    S, _, cost_final = _with_extra(S, g, lin.cost, problem, lin, extra)
+    F6 = len(lin.gp)
+    cov = np.linalg.inv(_damped(S, 0.0, config.ep))[:F6, :F6] if len(S) else S
+    return BAResult(problem, float(cost0 if cost0 is not None else cost_final), float(cost_final), cov, accepted,
+                    extra)

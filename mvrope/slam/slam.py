@@ -8,6 +8,12 @@ the previous keyframe's map), flow edges to its neighbours and co-visible keyfra
 predicts, then a local dense BA over the window (:mod:`mvrope.slam.dense_ba`). A keyframe whose
 edges the BA cannot explain is dropped and reported. :meth:`DenseSlam.finish` runs a global BA
 over all keyframes and edges and returns poses, metric depth and pose covariances.
+
+With the IMU as the scale factor the SLAM starts monocular (scale pinned loosely by a weak
+inverse-depth prior on the first keyframe), aligns the keyframes with the IMU once enough of
+them exist (:mod:`mvrope.slam.imu_alignment`: scale, gravity, velocities, gyroscope bias),
+rescales the map, and from then on every BA carries the preintegrated IMU terms between
+consecutive keyframes (:mod:`mvrope.slam.scale_imu`) and the IMU predicts each new keyframe's pose.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 
+import gtsam
 import numpy as np
 
 from mvrope.slam.dense_ba import BAConfig, BAProblem, bundle_adjust, reproject
@@ -25,9 +32,13 @@ from mvrope.slam.frame_graph import FrameGraphConfig, frame_distance, new_keyfra
 from mvrope.slam.grid import Grid
 from mvrope.slam.keyframes import CONFIDENT, MotionFilterConfig, motion_decision
 from mvrope.slam.lie import adjoint
+from mvrope.errors import MvropeError
+from mvrope.slam.imu_alignment import align_visual_inertial, refine_inertial_only
+from mvrope.slam.imu_preintegration import ImuNoise, preintegrate
 from mvrope.slam.scale_depth import DepthPrior, DepthPriorConfig, depth_prior
+from mvrope.slam.scale_imu import GyroTerms, ImuTerms
 from mvrope.slam.scale_stereo import stereo_measurement
-from mvrope.types import Intrinsics
+from mvrope.types import ImuSamples, Intrinsics
 
 logger = logging.getLogger(__name__)
 
@@ -36,6 +47,32 @@ LOST_MATCHES = "no-matches"
 LOST_BA = "ba-rejected"
 MIN_CONFIDENT_FRACTION = 0.05
 """A new keyframe's edges need confident flow on at least 5 % of their cells to be judged at all."""
+
+
+class ImuInitializationError(MvropeError):
+    """The IMU never aligned with the visual trajectory: no metric scale."""
+
+
+@dataclass(frozen=True)
+class ImuSlamConfig:
+    """init_keyframes / init_min_s : keyframes and seconds the monocular start gathers before
+    the visual-inertial alignment is tried (then after every keyframe until it passes);
+    mono_gauge_info : information (m^2) per cell of the first keyframe's unit inverse-depth
+    prior that pins the monocular scale until the alignment (weak: a flow edge gives ~10^2);
+    init_iterations : steps of the global visual-inertial BA right after the alignment;
+    refine_span_factors : the scale is refined again (inertial-only, then a global BA) once the
+    map spans these multiples of the alignment's time span (ORB-SLAM3 refines at 5 s and 15 s),
+    and once more in finish; init_accel_bias_sigma : m/s^2, the accelerometer-bias prior of the
+    first refinement, at the alignment: over its few seconds bias and scale are hard to tell
+    apart, so the bias is held near zero as in VINS-Mono's linear alignment and ORB-SLAM3's first
+    inertial-only step; later refinements use the noise model's prior."""
+
+    init_keyframes: int = 10
+    init_min_s: float = 1.5
+    mono_gauge_info: float = 1.0
+    init_iterations: int = 6
+    refine_span_factors: tuple[float, ...] = (2.0, 4.0)
+    init_accel_bias_sigma: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -66,6 +103,7 @@ class SlamConfig:
     output_consistency_rel: float = 0.03
     output_smooth_rel: float = 0.05
     use_schur: bool = True
+    imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
 
 
 @dataclass(frozen=True)
@@ -114,15 +152,30 @@ class _Keyframe:
         self.prior = prior
         self.T_cam_world = T_cam_world
         self.inv_depth = inv_depth  # (M,)
+        self.velocity = None  # (3,) m/s IMU velocity, navigation frame (IMU mode, once aligned)
+        self.bias = None      # (6,) IMU bias (accel m/s^2, gyro rad/s)
 
 
 class DenseSlam:
     """The incremental front end (see the module docstring)."""
 
     def __init__(self, intrinsics: Intrinsics, config: SlamConfig = SlamConfig(),
-                 flow: FlowEstimator | None = None, T_left_right: np.ndarray | None = None):
+                 flow: FlowEstimator | None = None, T_left_right: np.ndarray | None = None,
+                 imu: ImuSamples | None = None, T_cam_imu: np.ndarray | None = None,
+                 imu_noise: ImuNoise | None = None):
         """T_left_right : (4, 4) right-to-left extrinsic of a rectified stereo pair (same
-        intrinsics): then frames bring right images and the stereo factor sets the scale."""
+        intrinsics): then frames bring right images and the stereo factor sets the scale.
+        imu, T_cam_imu (4, 4) IMU-to-camera, imu_noise : the IMU sets the scale instead (frames
+        bring colour only)."""
+        if imu is not None and (T_cam_imu is None or T_left_right is not None):
+            raise ValueError("DenseSlam with an IMU needs T_cam_imu and no stereo extrinsic")
+        self.imu = imu
+        self.T_cam_imu = None if T_cam_imu is None else np.asarray(T_cam_imu, dtype=np.float64)
+        self.imu_noise = imu_noise if imu_noise is not None else ImuNoise()
+        self.R_nav_world = None  # set by the visual-inertial alignment
+        self._imu_reason = ""
+        self._refine_at_s: list[float] = []
+        self._pims: dict[tuple[int, int], object] = {}
         self.intrinsics = intrinsics
         self.T_right_left = None if T_left_right is None else np.linalg.inv(T_left_right)
         self.K = intrinsics.K
@@ -134,7 +187,11 @@ class DenseSlam:
         self.events: list[TrackingEvent] = []
         self._track_flow = None
         self._n_frames = 0
-        self.timings = {"flow": 0.0, "ba": 0.0, "track": 0.0, "final_ba": 0.0}
+        self.timings = {"flow": 0.0, "ba": 0.0, "track": 0.0, "final_ba": 0.0, "imu": 0.0}
+
+    @property
+    def imu_aligned(self) -> bool:
+        return self.R_nav_world is not None
 
     # ---------------------------------------------------------------- frames in
     def add_frame(self, frame_index: int, timestamp_s: float, rgb: np.ndarray,
@@ -169,6 +226,12 @@ class DenseSlam:
 
     def _measurements(self, rgb, depth_m, right_rgb):
         """(depth prior, stereo edge or None, initial inverse depth (M,), 0 = unknown) of a new keyframe."""
+        if self.imu is not None:
+            zero = np.zeros((self.grid.h, self.grid.w))
+            if not self.kfs:  # the monocular gauge: unit inverse depth, weakly
+                gauge = DepthPrior(np.ones_like(zero), np.full_like(zero, self.config.imu.mono_gauge_info))
+                return gauge, None, gauge.inv_depth.reshape(-1)
+            return DepthPrior(zero, zero), None, zero.reshape(-1)
         if self.T_right_left is None:
             if depth_m is None:
                 raise ValueError("DenseSlam without a stereo extrinsic needs sensor depth")
@@ -252,10 +315,14 @@ class DenseSlam:
             stereo_weight=None if self.T_right_left is None else np.stack([k.stereo[1] for k in kfs]),
             T_right_left=self.T_right_left)
 
-    def _store(self, members, problem: BAProblem):
+    def _store(self, members, problem: BAProblem, imu_terms: ImuTerms | None = None):
         for n, k in enumerate(members):
             self.kfs[k].T_cam_world = problem.T_cam_world[n]
             self.kfs[k].inv_depth = problem.inv_depth[n]
+            if imu_terms is not None:
+                self.kfs[k].velocity, self.kfs[k].bias = imu_terms.velocities[n], imu_terms.biases[n]
+        if imu_terms is not None:
+            self.R_nav_world = imu_terms.R_nav_world
 
     def _add_keyframe(self, frame_index, timestamp_s, rgb, depth_m, right_rgb, track_flow, track_conf):
         cfg = self.config
@@ -265,32 +332,42 @@ class DenseSlam:
         # motion-only BA on the tracking flow: the new pose, the last keyframe's depth fixed
         pooled = pool_flow(track_flow, track_conf, self.grid)
         weight = pooled.weight * texture_weight(src.gray, self.grid)
-        T_init = src.T_cam_world
+        T_init, motion_terms = src.T_cam_world, None
+        if self.imu_aligned:
+            T_init, motion_terms = self._imu_prediction(src, frame_index, timestamp_s)
+        elif self.imu is not None:
+            motion_terms = GyroTerms(self.T_cam_imu, (self._gyro_pair(0, 1, src.timestamp_s, timestamp_s),))
         t0 = time.perf_counter()
         motion = BAProblem(self.grid, np.stack([src.T_cam_world, T_init]), np.stack([src.inv_depth, src.inv_depth]),
                            np.array([0]), np.array([1]), pooled.target_uv.reshape(1, -1, 2), weight.reshape(1, -1),
                            np.zeros((2, self.grid.n)), np.zeros((2, self.grid.n)), np.array([False, True]),
                            np.array([False, False]))
-        result = bundle_adjust(motion, cfg.ba, cfg.use_schur, covariance=False)
+        result = bundle_adjust(motion, cfg.ba, cfg.use_schur, covariance=False, extra=motion_terms)
         T_new = result.problem.T_cam_world[1]
         self.timings["ba"] += time.perf_counter() - t0
         d = self._fill(init, src, T_new)
         self.kfs.append(_Keyframe(frame_index, timestamp_s, rgb, depth_m, prior, T_new, d, stereo))
         new = len(self.kfs) - 1
+        if isinstance(motion_terms, ImuTerms):
+            self.kfs[new].velocity, self.kfs[new].bias = result.extra.velocities[1], result.extra.biases[1]
         active = list(range(max(0, new - cfg.active + 1), new + 1))
         distances = {k: 0.5 * (frame_distance(self.grid, self.kfs[k].inv_depth, self.kfs[k].T_cam_world, T_new)
                                + frame_distance(self.grid, d, T_new, self.kfs[k].T_cam_world)) for k in active[:-1]}
         neighbours = new_keyframe_neighbours(new, active[:-1], distances, cfg.graph)
         free = {k for k in active[-cfg.window:] if k != 0}
-        saved = [(self.kfs[k].T_cam_world, self.kfs[k].inv_depth) for k in active[:-1]]
+        saved = [(self.kfs[k].T_cam_world, self.kfs[k].inv_depth, self.kfs[k].velocity, self.kfs[k].bias)
+                 for k in active[:-1]]
         for p in range(1 + cfg.refine_passes):
             for k in neighbours:
                 self._measure_edges(k, new)
             t0 = time.perf_counter()
             problem = self._problem(active, free)
+            terms = self._imu_terms(active, [k in free for k in active])
+            if terms is None and self.imu is not None:
+                terms = self._gyro_terms(active)
             result = bundle_adjust(problem, replace(cfg.ba, iterations=cfg.local_iterations), cfg.use_schur,
-                                   covariance=False)
-            self._store(active, result.problem)
+                                   covariance=False, extra=terms)
+            self._store(active, result.problem, result.extra if isinstance(terms, ImuTerms) else None)
             self.timings["ba"] += time.perf_counter() - t0
         # was the new keyframe explained?
         fraction = self._explained_fraction(result.problem, active.index(new))
@@ -299,11 +376,136 @@ class DenseSlam:
                 self.edges.pop((k, new), None)
                 self.edges.pop((new, k), None)
             self.kfs.pop()
-            for k, (T, d_k) in zip(active[:-1], saved):  # undo what its edges did to the window
+            for k, (T, d_k, v_k, b_k) in zip(active[:-1], saved):  # undo what its edges did to the window
                 self.kfs[k].T_cam_world, self.kfs[k].inv_depth = T, d_k
+                self.kfs[k].velocity, self.kfs[k].bias = v_k, b_k
             return self._lost(frame_index, LOST_BA, f"explained edge cells {fraction:.2f}")
         self._track_flow = None
+        if self.imu is not None and not self.imu_aligned:
+            self._try_imu_alignment()
+        elif self.imu is not None and self._refine_at_s and timestamp_s >= self._refine_at_s[0]:
+            self._refine_at_s.pop(0)
+            self._refine_visual_inertial(self.config.imu.init_iterations)
         return None
+
+    # ---------------------------------------------------------------- IMU
+    def _pim(self, a: int, b: int):
+        """Preintegrated IMU readings between keyframes a and b (positions in self.kfs) about a's
+        bias, cached by frame indices."""
+        ka, kb = self.kfs[a], self.kfs[b]
+        key = (ka.frame_index, kb.frame_index)
+        if key not in self._pims:
+            t0 = time.perf_counter()
+            self._pims[key] = preintegrate(self.imu, ka.timestamp_s, kb.timestamp_s, self.imu_noise, ka.bias)
+            self.timings["imu"] += time.perf_counter() - t0
+        return self._pims[key]
+
+    def _imu_terms(self, members: list[int], state_free, gravity_free: bool = False,
+                   bias_prior: bool = False) -> ImuTerms | None:
+        """The IMU terms between consecutive members (None before the alignment). gravity_free
+        only where the members are all keyframes (the tilt turns every velocity)."""
+        if not self.imu_aligned:
+            return None
+        pims = tuple((n, n + 1, self._pim(members[n], members[n + 1])) for n in range(len(members) - 1))
+        span = self.kfs[members[-1]].timestamp_s - self.kfs[members[0]].timestamp_s
+        return ImuTerms(self.T_cam_imu, self.R_nav_world, pims, np.stack([self.kfs[k].velocity for k in members]),
+                        np.stack([self.kfs[k].bias for k in members]), np.asarray(state_free, dtype=bool),
+                        gravity_free, self.imu_noise, 0 if bias_prior else None, span)
+
+    def _gyro_pair(self, i: int, j: int, t0_s: float, t1_s: float):
+        """(i, j, R_imu_i_imu_j, covariance) from the gyroscope between two times, bias taken as
+        zero with the bias's std at t1 (turn-on bias and random walk) added to the covariance."""
+        t0 = time.perf_counter()
+        pim = preintegrate(self.imu, t0_s, t1_s, self.imu_noise)
+        dt = t1_s - t0_s
+        _, gyro_sigma = self.imu_noise.bias_sigmas(t1_s - self.kfs[0].timestamp_s if self.kfs else 0.0)
+        cov = pim.preintMeasCov()[:3, :3] + np.eye(3) * (gyro_sigma * dt) ** 2
+        self.timings["imu"] += time.perf_counter() - t0
+        return i, j, pim.deltaRij().matrix(), cov
+
+    def _gyro_terms(self, members: list[int]) -> GyroTerms:
+        pairs = tuple(self._gyro_pair(n, n + 1, self.kfs[members[n]].timestamp_s, self.kfs[members[n + 1]].timestamp_s)
+                      for n in range(len(members) - 1))
+        return GyroTerms(self.T_cam_imu, pairs)
+
+    def _imu_prediction(self, src: _Keyframe, frame_index: int, timestamp_s: float):
+        """The new keyframe's pose predicted from the source keyframe's IMU state, and the IMU
+        terms of the motion-only BA (source fixed, new pose, velocity and bias free)."""
+        t0 = time.perf_counter()
+        pim = preintegrate(self.imu, src.timestamp_s, timestamp_s, self.imu_noise, src.bias)
+        self._pims[(src.frame_index, frame_index)] = pim
+        T_nav_world = np.eye(4)
+        T_nav_world[:3, :3] = self.R_nav_world
+        T_nav_imu = T_nav_world @ np.linalg.inv(src.T_cam_world) @ self.T_cam_imu
+        bias = gtsam.imuBias.ConstantBias(src.bias[:3], src.bias[3:])
+        state = pim.predict(gtsam.NavState(gtsam.Pose3(T_nav_imu), src.velocity), bias)
+        T_nav_imu_new = state.pose().matrix()
+        T_cam_world = np.linalg.inv(T_nav_world.T @ T_nav_imu_new @ np.linalg.inv(self.T_cam_imu))
+        terms = ImuTerms(self.T_cam_imu, self.R_nav_world, ((0, 1, pim),), np.stack([src.velocity, state.velocity()]),
+                         np.stack([src.bias, src.bias]), np.array([False, True]), False, self.imu_noise)
+        self.timings["imu"] += time.perf_counter() - t0
+        return T_cam_world, terms
+
+    def _try_imu_alignment(self) -> None:
+        """Align the monocular keyframes with the IMU once enough exist; on success rescale the
+        map to metres, set the IMU states and run a global visual-inertial BA."""
+        cfg = self.config.imu
+        n = len(self.kfs)
+        if n < cfg.init_keyframes or self.kfs[-1].timestamp_s - self.kfs[0].timestamp_s < cfg.init_min_s:
+            return
+        t0 = time.perf_counter()
+        times = np.array([kf.timestamp_s for kf in self.kfs])
+        T_world_cam = np.stack([np.linalg.inv(kf.T_cam_world) for kf in self.kfs])
+        alignment = align_visual_inertial(times, T_world_cam, self.T_cam_imu, self.imu, self.imu_noise)
+        self.timings["imu"] += time.perf_counter() - t0
+        if not alignment.ok:
+            self._imu_reason = alignment.reason
+            return
+        zero = np.zeros((self.grid.h, self.grid.w))
+        R = alignment.R_nav_world()
+        self._rescale(alignment.scale)
+        for kf, v in zip(self.kfs, alignment.velocities_world):
+            kf.prior = DepthPrior(zero, zero)  # the monocular gauge is not needed any more
+            kf.velocity = R @ v
+            kf.bias = np.r_[np.zeros(3), alignment.gyro_bias]
+        self.R_nav_world = R
+        self._pims.clear()
+        span = times[-1] - times[0]
+        logger.info("IMU aligned after %d keyframes (%.2f s): scale %.4f", n, span, alignment.scale)
+        self._refine_at_s = [times[0] + f * span for f in cfg.refine_span_factors]
+        self._refine_visual_inertial(cfg.init_iterations, accel_bias_sigma=cfg.init_accel_bias_sigma)
+
+    def _rescale(self, factor: float) -> None:
+        """Scale the map about the first keyframe's camera (the world origin)."""
+        for kf in self.kfs:
+            kf.T_cam_world = kf.T_cam_world.copy()
+            kf.T_cam_world[:3, 3] *= factor
+            kf.inv_depth = kf.inv_depth / factor
+
+    def _refine_visual_inertial(self, iterations: int, accel_bias_sigma: float | None = None) -> None:
+        """Inertial-only scale refinement over all keyframes, then a global visual-inertial BA."""
+        t0 = time.perf_counter()
+        n = len(self.kfs)
+        members = list(range(n))
+        T_cw = np.stack([kf.T_cam_world for kf in self.kfs])
+        terms = self._imu_terms(members, [True] * n, True, True)
+        if accel_bias_sigma is not None:
+            terms = replace(terms, noise=replace(terms.noise, accel_bias_sigma=accel_bias_sigma))
+        factor, terms = refine_inertial_only(terms, T_cw)
+        self._rescale(factor)
+        for k, kf in enumerate(self.kfs):
+            kf.velocity, kf.bias = terms.velocities[k], terms.biases[k]
+        self.R_nav_world = terms.R_nav_world
+        self.timings["imu"] += time.perf_counter() - t0
+        logger.info("inertial-only refinement over %d keyframes: scale x %.4f", n, factor)
+        if iterations <= 0:
+            return
+        t0 = time.perf_counter()
+        result = bundle_adjust(self._problem(members, set(range(1, n))),
+                               replace(self.config.ba, iterations=iterations), self.config.use_schur,
+                               covariance=False, extra=self._imu_terms(members, [True] * n, True, True))
+        self._store(members, result.problem, result.extra)
+        self.timings["ba"] += time.perf_counter() - t0
 
     def _explained_fraction(self, problem: BAProblem, n: int) -> float:
         uv, _, _, valid = reproject(problem, problem.T_cam_world, problem.inv_depth)
@@ -325,11 +527,19 @@ class DenseSlam:
         n = len(self.kfs)
         members = list(range(n))
         covariance = None
+        if self.imu is not None and not self.imu_aligned:
+            span = self.kfs[-1].timestamp_s - self.kfs[0].timestamp_s if self.kfs else 0.0
+            raise ImuInitializationError(
+                f"the IMU never aligned with the visual trajectory ({n} keyframes over {span:.1f} s"
+                f"{'; last try: ' + self._imu_reason if self._imu_reason else ''}): no metric scale")
+        if self.imu_aligned and n >= 3:
+            self._refine_visual_inertial(0)
         if n >= 2:
             problem = self._problem(members, set(range(1, n)))
+            terms = self._imu_terms(members, [True] * n, True, True)
             result = bundle_adjust(problem, replace(self.config.ba, iterations=self.config.final_iterations),
-                                   self.config.use_schur)
-            self._store(members, result.problem)
+                                   self.config.use_schur, extra=terms)
+            self._store(members, result.problem, result.extra)
             covariance = result.pose_covariance  # free poses 1..n-1, (v, w) of T_cam_world
         self.timings["final_ba"] += time.perf_counter() - t0
         out = []
@@ -394,12 +604,19 @@ def relative_covariance(cov_free: np.ndarray, k: int, T_cw_prev: np.ndarray, T_c
 def run_slam(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | None = None,
              frames: range | None = None, progress=None, scale: str = "depth") -> SlamResult:
     """Feed a :class:`mvrope.types.Sequence`'s frames to a DenseSlam: colour plus sensor depth
-    (scale "depth") or plus the right image (scale "stereo", needs the sequence's T_left_right)."""
+    (scale "depth"), plus the right image (scale "stereo", needs the sequence's T_left_right), or
+    colour only with the sequence's IMU (scale "imu", needs imu and T_cam_imu)."""
     from mvrope.errors import InputFileError
 
     if scale == "stereo" and sequence.T_left_right is None:
         raise InputFileError(sequence.name, "no stereo extrinsic T_left_right (needed by --scale stereo)")
-    slam = DenseSlam(sequence.intrinsics, config, flow, sequence.T_left_right if scale == "stereo" else None)
+    if scale == "imu" and (sequence.imu is None or sequence.T_cam_imu is None):
+        raise InputFileError(sequence.name, "no IMU readings or T_cam_imu (needed by --scale imu)")
+    if scale == "imu":
+        slam = DenseSlam(sequence.intrinsics, config, flow, imu=sequence.imu, T_cam_imu=sequence.T_cam_imu,
+                         imu_noise=ImuNoise.from_meta(sequence.meta))
+    else:
+        slam = DenseSlam(sequence.intrinsics, config, flow, sequence.T_left_right if scale == "stereo" else None)
     indices = frames if frames is not None else range(len(sequence))
     for n, index in enumerate(indices):
         frame = sequence.frame(index)
@@ -409,6 +626,8 @@ def run_slam(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | 
             raise InputFileError(sequence.name, f"frame {index} has no right image (needed by --scale stereo)")
         if scale == "depth":
             slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, frame.depth_m)
+        elif scale == "imu":
+            slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb)
         else:
             slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, right_rgb=frame.right_rgb)
         if progress is not None:

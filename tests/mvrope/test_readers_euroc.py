@@ -144,6 +144,11 @@ def test_calibration_extrinsics_and_timestamps_come_from_the_asl_files(euroc):
     assert np.allclose(seq.T_cam_imu @ T_BS(CAM0_T_BS), np.eye(4))  # imu0 is the body frame
     assert np.allclose(seq.imu.accel_m_s2[:, 0], 8.1476917083333333) and len(seq.imu.timestamps_s) == 8
     assert np.allclose(seq.imu.timestamps_s[1], T0_NS * 1e-9, rtol=0, atol=1e-6)
+    # imu0/sensor.yaml's noise model reaches the SLAM's IMU factor
+    from mvrope.slam.imu_preintegration import ImuNoise
+    noise = ImuNoise.from_meta(seq.meta)
+    assert (noise.gyro_noise_density, noise.gyro_random_walk, noise.accel_noise_density,
+            noise.accel_random_walk) == (1.6968e-04, 1.9393e-05, 2.0e-3, 3.0e-3)
 
 
 def test_camera_poses_are_the_body_ground_truth_times_the_camera_extrinsic(euroc):

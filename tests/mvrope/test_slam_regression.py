@@ -16,7 +16,8 @@ from mvrope.io.tum import read_tum
 from mvrope.pipeline import RunConfig, StageUnavailableError, check_stages_available
 from mvrope.slam.grid import Grid
 from mvrope.slam.scale_depth import depth_prior
-from mvrope.slam.slam import LOST_MATCHES, LOST_TEXTURE, run_slam
+from mvrope.slam.slam import LOST_MATCHES, LOST_TEXTURE, ImuInitializationError, run_slam
+from mvrope.types import ImuSamples
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
 
@@ -149,11 +150,11 @@ def test_textureless_and_jumped_frames_are_reported_and_left_out_of_the_trajecto
     assert se3.ate_rmse_m < ATE_M
 
 
-def test_imu_scale_is_refused_until_built():
-    with pytest.raises(StageUnavailableError, match="imu"):
-        check_stages_available(RunConfig(oracle_nocs=True, scale="imu"))
-    check_stages_available(RunConfig(oracle_nocs=True, scale="depth"))
-    check_stages_available(RunConfig(oracle_nocs=True, scale="stereo"))
+def test_every_scale_factor_is_available_and_the_nocs_predictor_is_not_yet():
+    for scale in ("depth", "stereo", "imu"):
+        check_stages_available(RunConfig(oracle_nocs=True, scale=scale))
+    with pytest.raises(StageUnavailableError, match="NOCS predictor"):
+        check_stages_available(RunConfig(scale="imu"))
 
 
 def test_mvrope_run_with_depth_scale_writes_the_slam_keyframe_trajectory(sequence_path, sequence, tmp_path):
@@ -213,7 +214,7 @@ def test_slam_with_stereo_factor_is_metric_from_the_fixed_baseline_alone(stereo_
 
 @pytest.mark.heavy
 @pytest.mark.parametrize("trajectory", ["orbit", "handheld"])
-@pytest.mark.parametrize("scale", ["depth", "stereo"])
+@pytest.mark.parametrize("scale", ["depth", "stereo", "imu"])
 def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajectory, scale):
     d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
     d["frames"] = 300
@@ -221,7 +222,8 @@ def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajector
     if trajectory != "orbit":
         for key in ("radius_m", "height_m", "sweep_deg"):
             d["camera"].pop(key)
-    d["sensors"] = {"depth": "structure"} if scale == "depth" else {"depth": "ideal", "stereo": True}
+    d["sensors"] = {"depth": {"depth": "structure"}, "stereo": {"depth": "ideal", "stereo": True},
+                    "imu": {"depth": "ideal", "imu": "euroc"}}[scale]
     generate_sequence(scene_config_from_dict(d), tmp_path / "seq")
     seq = read_sequence(tmp_path / "seq")
     result = run_slam(seq, scale=scale)
@@ -231,5 +233,63 @@ def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajector
     sim3 = trajectory_metrics(seq.T_world_cam[idx], est, "sim3")
     print(f"{scale}, {trajectory}: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, "
           f"scale error {100 * abs(sim3.scale - 1):.3f} %, events {len(result.events)}")
-    assert se3.ate_rmse_m < (ATE_M if scale == "depth" else STEREO_ATE_M)
+    assert se3.ate_rmse_m < {"depth": ATE_M, "stereo": STEREO_ATE_M, "imu": IMU_ATE_M}[scale]
     assert abs(sim3.scale - 1) < SCALE_REL
+
+
+IMU_ATE_M = 0.03
+"""Issue 6: ATE RMSE after SE(3) alignment below 3 cm with the IMU."""
+IMU_FRAMES = 90
+"""3 s: the monocular start needs 1.5 s of motion before the visual-inertial alignment."""
+IMU_SHORT_SCALE_REL = 0.05
+"""On this 3 s arc the IMU sees the scale only through the ease-in and ease-out accelerations
+(~0.1 m/s^2 for 1 s each; a constant-speed orbit's centripetal acceleration is constant in the
+body frame, like an accelerometer bias): map and trajectory scale measured 3.1 % off. The issue's
+1 % target is for the 300-frame sequences (the heavy test below)."""
+
+
+@pytest.fixture(scope="module")
+def imu_sequence_path(tmp_path_factory):
+    out = tmp_path_factory.mktemp("slamimu") / "seq"
+    config = small_scene(frames=IMU_FRAMES, sweep=120.0 * IMU_FRAMES / 300)
+    generate_sequence(config.replace(sensors=dataclasses.replace(config.sensors, depth="ideal", imu="euroc")), out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def imu_sequence(imu_sequence_path):
+    return read_sequence(imu_sequence_path)
+
+
+def test_slam_with_imu_factor_is_metric_from_monocular_colour_and_the_imu(imu_sequence):
+    result = run_slam(imu_sequence, scale="imu")
+    kfs = result.keyframes
+    idx = [k.frame_index for k in kfs]
+    est = np.stack([k.T_world_cam for k in kfs])
+    se3 = trajectory_metrics(imu_sequence.T_world_cam[idx], est, "se3")
+    sim3 = trajectory_metrics(imu_sequence.T_world_cam[idx], est, "sim3")
+    ratio = map_scale_ratio(imu_sequence, result)
+    print(f"imu: {len(kfs)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, map scale error {100 * abs(ratio - 1):.3f} %, "
+          f"trajectory Sim(3) scale error {100 * abs(sim3.scale - 1):.3f} %; timings {result.timings_s}")
+    assert len(kfs) >= 10 and not result.events
+    assert np.allclose(kfs[0].T_world_cam, np.eye(4))
+    assert se3.ate_rmse_m < IMU_ATE_M
+    assert abs(ratio - 1) < IMU_SHORT_SCALE_REL
+    assert abs(sim3.scale - 1) < IMU_SHORT_SCALE_REL
+
+
+def test_imu_that_contradicts_the_images_is_a_one_line_error_not_a_wrong_scale(imu_sequence):
+    imu = imu_sequence.imu
+    at_rest = ImuSamples(imu.timestamps_s, np.zeros_like(imu.gyro_rad_s),
+                         np.tile(imu.accel_m_s2[:1], (len(imu.timestamps_s), 1)))  # the first reading, held
+    with pytest.raises(ImuInitializationError, match="never aligned") as info:
+        run_slam(dataclasses.replace(imu_sequence, imu=at_rest), scale="imu")
+    assert "\n" not in str(info.value)
+
+
+def test_mvrope_run_with_imu_scale_writes_a_metric_trajectory(imu_sequence_path, tmp_path):
+    out = tmp_path / "out"
+    assert mvrope_main(["run", str(imu_sequence_path), "--out", str(out), "--scale", "imu", "--oracle", "nocs",
+                        "--no-progress"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["config"]["scale"] == "imu" and metrics["trajectory"]["ate_rmse_m"] < IMU_ATE_M

@@ -316,7 +316,7 @@ def test_mvrope_run_with_a_mask_folder_matches_gt_masks(sequence_path, tmp_path)
 @pytest.mark.parametrize("oracles, stage", [
     ((), "NOCS predictor"),  # the SLAM runs, but no predictor gives NOCS maps yet
     (("--oracle", "poses"), "NOCS predictor"),
-    (("--scale", "imu", "--oracle", "nocs"), "imu scale factor"),
+    (("--scale", "imu", "--oracle", "nocs"), "no IMU readings"),  # this sequence has no imu.csv
 ])
 def test_mvrope_run_without_oracles_exits_2_with_one_line_and_writes_nothing(sequence_path, tmp_path, capsys,
                                                                               oracles, stage):

@@ -57,6 +57,12 @@ RIGID_TOLERANCE = 1e-4
 """How far T_BS's rotation may be from orthonormal; the release prints 12 significant digits."""
 
 
+_IMU_NOISE_KEYS = {"gyroscope_noise_density": "gyro_noise_density", "gyroscope_random_walk": "gyro_random_walk",
+                   "accelerometer_noise_density": "accel_noise_density",
+                   "accelerometer_random_walk": "accel_random_walk"}
+"""imu0/sensor.yaml's noise keys (Kalibr's names) -> ImuNoise's."""
+
+
 def read_sensor_yaml(path: str | Path) -> dict:
     """A EuRoC sensor.yaml as a dict (a leading OpenCV-style '%YAML:1.0' line is tolerated)."""
     path = Path(path)
@@ -249,7 +255,12 @@ class EurocSequence:
         self.T_cam_imu = None
         T_B_imu = np.eye(4)
         if (mav / "imu0" / "sensor.yaml").is_file():
-            T_B_imu = sensor_T_BS(read_sensor_yaml(mav / "imu0" / "sensor.yaml"), mav / "imu0" / "sensor.yaml")
+            imu_yaml = read_sensor_yaml(mav / "imu0" / "sensor.yaml")
+            T_B_imu = sensor_T_BS(imu_yaml, mav / "imu0" / "sensor.yaml")
+            noise = {ours: float(imu_yaml[theirs]) for theirs, ours in _IMU_NOISE_KEYS.items()
+                     if isinstance(imu_yaml.get(theirs), (int, float))}
+            if noise:
+                self.meta["imu_noise"] = noise  # read by mvrope.slam.imu_preintegration.ImuNoise.from_meta
         if (mav / "imu0" / "data.csv").is_file():
             self.imu = read_imu_csv(mav / "imu0" / "data.csv")
             self.T_cam_imu = invert_transform(cam0["T_BS"]) @ T_B_imu
