@@ -8,8 +8,10 @@ hand-held), then prints per sequence:
   * ATE RMSE after SE(3) alignment, scale error (Sim(3) scale), median object depth error;
   * throughput in keyframes/s and frames/s, next to the baseline: the same SLAM whose BA solves
     the full system without the Schur complement (--no-baseline to skip it);
-  * Open3D's RGB-D odometry (frame to frame, hybrid term) when open3d is importable (an optional,
-    benchmark-only extra: it is not a project dependency).
+  * Open3D on the same colour, sensor depth and intrinsics, when open3d is importable: its RGB-D
+    odometry (hybrid term) frame to frame and to a keyframe, and its dense SLAM example (frame to
+    TSDF model): ATE and scale error over all frames, ATE over the SLAM's keyframe frames, and
+    frames/s (a benchmark-only extra, not a project dependency: bash scripts/setup.sh --bench).
 
     PYTHONPATH=. python benchmarks/bench_slam.py [--frames 300] [--trajectories orbit handheld] [--no-baseline]
 """
@@ -36,6 +38,7 @@ from mvrope.slam.scale_depth import depth_prior
 from mvrope.slam.slam import SlamConfig, run_slam
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
+from sim.sensors import StructuredLightParams
 
 CONFIDENT = 0.5
 
@@ -98,34 +101,123 @@ def slam_report(seq, name: str, config: SlamConfig, scale: str = "depth"):
           f"(full-res output), {1000 * np.median(grid_errs):.2f} mm (BA 1/8 map); "
           f"{len(kfs) / wall:.2f} keyframes/s, {len(seq) / wall:.1f} frames/s ({wall:.1f} s; {tm}); "
           f"tracking events {len(result.events)}")
-    return se3.ate_rmse_m, wall
+    return idx, wall
 
 
-def open3d_report(seq):
+# Open3D's RGB-D odometry (Steinbruecker et al. 2011 photometric term + Park et al. 2017 hybrid
+# depth term, open3d.pipelines.odometry), run as its users would: library-default options, the
+# sensor's own range for depth_min/depth_max, identity initialisation between adjacent frames.
+O3D_KEYFRAME_TRANS_M = 0.10  # keyframe variant: new keyframe after 10 cm ...
+O3D_KEYFRAME_ROT_DEG = 10.0  # ... or 10 deg from the current one (assumed: a usual RGB-D choice)
+
+
+def open3d_odometry(o3d, seq, keyframes: bool):
+    """Open3D hybrid-term RGB-D odometry over all frames of ``seq``, on the colour and the sensor
+    depth the SLAM sees (metres, float32, 0 = no reading) with the sequence's intrinsics.
+
+    Frame to frame (keyframes=False): each frame against the previous one, identity init. Keyframe
+    (keyframes=True): each frame against the last keyframe, initialised with the previous frame's
+    pose relative to it; a new keyframe starts past O3D_KEYFRAME_TRANS_M / O3D_KEYFRAME_ROT_DEG or
+    when tracking fails. compute_rgbd_odometry(source, target) returns T_target_source (maps
+    source-camera points into the target camera). Returns T_world_cam (N, 4, 4), world = frame 0's
+    camera, the wall time (s, frame reading included, as in the SLAM rows) and the failures (a
+    failed frame keeps the previous frame's pose).
+    """
+    intr = seq.intrinsics
+    pin = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+    sensor = StructuredLightParams()  # make_sequence's "structure" depth uses the defaults
+    option = o3d.pipelines.odometry.OdometryOption(depth_min=sensor.min_range_m, depth_max=sensor.max_range_m)
+    jacobian = o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
+
+    def rgbd(frame):
+        return o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(frame.color_rgb)),
+            o3d.geometry.Image(np.ascontiguousarray(frame.depth_m, dtype=np.float32)),
+            depth_scale=1.0, depth_trunc=sensor.max_range_m, convert_rgb_to_intensity=True)
+
+    t = time.perf_counter()
+    T_world_cam = [np.eye(4)]
+    ref, T_world_ref, T_ref_prev = rgbd(seq.frame(0)), np.eye(4), np.eye(4)
+    failures = 0
+    for i in range(1, len(seq)):
+        cur = rgbd(seq.frame(i))
+        ok, T_ref_cur, _ = o3d.pipelines.odometry.compute_rgbd_odometry(
+            cur, ref, pin, T_ref_prev if keyframes else np.eye(4), jacobian, option)
+        if not ok:
+            failures += 1
+            T_ref_cur = T_ref_prev
+        T_world_cam.append(T_world_ref @ T_ref_cur)
+        angle_deg = np.degrees(np.arccos(np.clip((np.trace(T_ref_cur[:3, :3]) - 1) / 2, -1, 1)))
+        if (not keyframes or not ok or np.linalg.norm(T_ref_cur[:3, 3]) > O3D_KEYFRAME_TRANS_M
+                or angle_deg > O3D_KEYFRAME_ROT_DEG):
+            ref, T_world_ref, T_ref_prev = cur, T_world_cam[-1], np.eye(4)
+        else:
+            T_ref_prev = T_ref_cur
+    return np.stack(T_world_cam), time.perf_counter() - t, failures
+
+
+# Frame to model: Open3D's dense SLAM example (examples/python/t_reconstruction_system/
+# dense_slam.py, default_config.yml), on the CPU; the sensor's range replaces its depth_min/max.
+O3D_VOXEL_M = 3.0 / 512  # default_config.yml voxel_size
+O3D_BLOCK_COUNT = 40000  # default_config.yml block_count
+O3D_ODOMETRY_DISTANCE_THR_M = 0.07  # default_config.yml odometry_distance_thr
+O3D_TRUNC_VOXEL_MULTIPLIER = 8.0  # default_config.yml trunc_voxel_multiplier
+
+
+def open3d_frame_to_model(o3d, seq):
+    """Open3D's t.pipelines.slam: each frame tracked (point-to-plane ICP, the example's default)
+    against the TSDF model ray-cast at the previous pose, then fused. Returns T_world_cam (N, 4, 4),
+    world = frame 0's camera, and the wall time (s, frame reading included)."""
+    o3c = o3d.core
+    device = o3c.Device("CPU:0")
+    sensor = StructuredLightParams()
+    K = o3c.Tensor(seq.intrinsics.K, o3c.Dtype.Float64)
+    h, w = seq.intrinsics.height, seq.intrinsics.width
+    t = time.perf_counter()
+    T_world_cur = o3c.Tensor(np.eye(4))
+    model = o3d.t.pipelines.slam.Model(O3D_VOXEL_M, 16, O3D_BLOCK_COUNT, T_world_cur, device)
+    frame, raycast = o3d.t.pipelines.slam.Frame(h, w, K, device), o3d.t.pipelines.slam.Frame(h, w, K, device)
+    T_world_cam = []
+    for i in range(len(seq)):
+        f = seq.frame(i)
+        depth_m = np.ascontiguousarray(f.depth_m, dtype=np.float32)
+        # float depth needs float colour in [0, 1] (VoxelBlockGrid.integrate takes float/float or uint16/uint8)
+        rgb = f.color_rgb.astype(np.float32) / 255
+        frame.set_data_from_image("depth", o3d.t.geometry.Image(o3c.Tensor(depth_m)))
+        frame.set_data_from_image("color", o3d.t.geometry.Image(o3c.Tensor(rgb)))
+        if i > 0:
+            result = model.track_frame_to_model(frame, raycast, 1.0, sensor.max_range_m, O3D_ODOMETRY_DISTANCE_THR_M)
+            T_world_cur = T_world_cur @ result.transformation
+        T_world_cam.append(T_world_cur.cpu().numpy())
+        model.update_frame_pose(i, T_world_cur)
+        model.integrate(frame, 1.0, sensor.max_range_m, O3D_TRUNC_VOXEL_MULTIPLIER)
+        model.synthesize_model_frame(raycast, 1.0, sensor.min_range_m, sensor.max_range_m,
+                                     O3D_TRUNC_VOXEL_MULTIPLIER, False)
+    return np.stack(T_world_cam), time.perf_counter() - t
+
+
+def open3d_report(seq, slam_frames: list[int]):
+    """Rows for Open3D's odometry: ATE (SE(3)) and scale error over all frames, and ATE over the
+    SLAM's keyframe frames (``slam_frames``), the poses the SLAM rows are scored on."""
     try:
         import open3d as o3d
     except ImportError:
-        print("  open3d: not installed (optional benchmark extra: pip install open3d); skipped")
+        print("  open3d: not installed (benchmark-only extra: bash scripts/setup.sh --bench); skipped")
         return
-    intr = seq.intrinsics
-    pin = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-    t = time.perf_counter()
-    T_world_cam = [np.eye(4)]
-    prev = None
-    for i in range(len(seq)):
-        f = seq.frame(i)
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.ascontiguousarray(f.color_rgb)), o3d.geometry.Image(f.depth_m.astype(np.float32)),
-            depth_scale=1.0, depth_trunc=3.5, convert_rgb_to_intensity=True)
-        if prev is not None:
-            ok, T_prev_cur_inv, _ = o3d.pipelines.odometry.compute_rgbd_odometry(
-                rgbd, prev, pin, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
-                o3d.pipelines.odometry.OdometryOption())
-            T_world_cam.append(T_world_cam[-1] @ np.linalg.inv(T_prev_cur_inv) if ok else T_world_cam[-1])
-        prev = rgbd
-    wall = time.perf_counter() - t
-    m = trajectory_metrics(seq.T_world_cam, np.stack(T_world_cam), "se3")
-    print(f"  open3d RGB-D odometry: ATE {1000 * m.ate_rmse_m:.2f} mm over all frames, {len(seq) / wall:.1f} frames/s")
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # its per-frame warnings
+    runs = (("frame to frame, hybrid term", lambda: open3d_odometry(o3d, seq, False)),
+            ("to keyframe, hybrid term", lambda: open3d_odometry(o3d, seq, True)),
+            ("frame to TSDF model, point-to-plane ICP: its dense_slam example",
+             lambda: (*open3d_frame_to_model(o3d, seq), None)))
+    for name, run in runs:
+        T_world_cam, wall, failures = run()
+        se3 = trajectory_metrics(seq.T_world_cam, T_world_cam, "se3")
+        sim3 = trajectory_metrics(seq.T_world_cam, T_world_cam, "sim3")
+        on_kf = trajectory_metrics(seq.T_world_cam[slam_frames], T_world_cam[slam_frames], "se3")
+        failed = "" if failures is None else f"; failed frames {failures}"
+        print(f"  open3d {o3d.__version__} ({name}): ATE {1000 * se3.ate_rmse_m:.2f} mm (SE(3), all {len(seq)} "
+              f"frames), {1000 * on_kf.ate_rmse_m:.2f} mm on the SLAM's {len(slam_frames)} keyframe frames, "
+              f"scale error {100 * abs(sim3.scale - 1):.3f} %; {len(seq) / wall:.1f} frames/s ({wall:.1f} s){failed}")
 
 
 def main():
@@ -146,11 +238,11 @@ def main():
                 flow_report(seq, 1, False)
                 flow_report(seq, 6, False)
                 flow_report(seq, 6, True)
-                _, wall = slam_report(seq, "SLAM, depth factor (Schur complement)", SlamConfig())
+                kf_frames, wall = slam_report(seq, "SLAM, depth factor (Schur complement)", SlamConfig())
                 if not args.no_baseline:
                     _, wall_full = slam_report(seq, "baseline (full sparse solve, no Schur)", SlamConfig(use_schur=False))
                     print(f"  speed-up of the Schur complement: {wall_full / wall:.2f}x end to end")
-                open3d_report(seq)
+                open3d_report(seq, kf_frames)
             if "stereo" in args.scales:
                 seq = make_sequence(Path(tmp) / f"{traj}-stereo", args.frames, traj, args.seed, "stereo")
                 print(f"{traj}, {args.frames} frames, stereo (baseline 12 cm):")

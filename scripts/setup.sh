@@ -1,15 +1,31 @@
 #!/usr/bin/env bash
 # Installs MV-ROPE Sim on a fresh machine: the system libraries for headless OpenGL rendering
-# (Mesa's EGL) and the Python package with its dependencies. `--test` adds the test extras.
-# Usage: bash scripts/setup.sh [--test]
+# (Mesa's EGL) and the Python package with its dependencies. `--test` adds the test extras;
+# `--bench` adds the benchmark-only extra (Open3D, for benchmarks/bench_slam.py) and the
+# libusb runtime its wheel links against.
+# Usage: bash scripts/setup.sh [--test] [--bench]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-extras=""
-[ "${1:-}" = "--test" ] && extras="[test]"
+with_test=0
+with_bench=0
+for arg in "$@"; do
+  case "$arg" in
+    --test) with_test=1 ;;
+    --bench) with_bench=1 ;;
+    *) ;;  # other arguments are ignored, as before --bench existed
+  esac
+done
+extras=()
+[ "$with_test" = 1 ] && extras+=(test)
+[ "$with_bench" = 1 ] && extras+=(bench)
+extras_spec=""
+[ ${#extras[@]} -gt 0 ] && extras_spec="[$(IFS=,; echo "${extras[*]}")]"
 
 # Mesa EGL for headless rendering (pyrender with PYOPENGL_PLATFORM=egl).
 packages=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libgbm1)
+# open3d's wheel loads libusb-1.0.so.0 at import ("cannot open shared object file" without it).
+[ "$with_bench" = 1 ] && packages+=(libusb-1.0-0)
 missing=()
 if command -v dpkg-query >/dev/null 2>&1; then
   for p in "${packages[@]}"; do
@@ -23,4 +39,4 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 fi
 
-python3 -m pip install --quiet --disable-pip-version-check -e ".${extras}"
+python3 -m pip install --quiet --disable-pip-version-check -e ".${extras_spec}"
