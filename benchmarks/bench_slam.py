@@ -1,7 +1,8 @@
-"""Dense SLAM with the depth scale factor on generated sequences (issue 6).
+"""Dense SLAM with each scale factor on generated sequences (issue 6).
 
-Generates the small tabletop preset (320x240, structure-like depth, --frames, orbit and
-hand-held), then prints per sequence:
+Generates the small tabletop preset (320x240, --frames, orbit and hand-held) once per scale
+factor (--scales: structure-like depth; a 12 cm stereo pair; monocular colour with a 200 Hz
+EuRoC-noise IMU), then prints per sequence:
   * flow end-point error (all / confidence-weighted / confident pixels) of DIS against the exact
     flow from depth_gt and the ground-truth poses, for adjacent frames and for keyframe pairs
     measured around the prediction (what the SLAM does);
@@ -13,7 +14,8 @@ hand-held), then prints per sequence:
     TSDF model): ATE and scale error over all frames, ATE over the SLAM's keyframe frames, and
     frames/s (a benchmark-only extra, not a project dependency: bash scripts/setup.sh --bench).
 
-    PYTHONPATH=. python benchmarks/bench_slam.py [--frames 300] [--trajectories orbit handheld] [--no-baseline]
+    PYTHONPATH=. python benchmarks/bench_slam.py [--frames 300] [--trajectories orbit handheld]
+        [--scales depth stereo imu] [--no-baseline]
 """
 
 from __future__ import annotations
@@ -50,7 +52,8 @@ def make_sequence(out: Path, frames: int, trajectory: str, seed: int, scale: str
     if trajectory != "orbit":
         for key in ("radius_m", "height_m", "sweep_deg"):
             d["camera"].pop(key)
-    d["sensors"] = {"depth": "structure"} if scale == "depth" else {"depth": "ideal", "stereo": True}
+    d["sensors"] = {"depth": {"depth": "structure"}, "stereo": {"depth": "ideal", "stereo": True},
+                    "imu": {"depth": "ideal", "imu": "euroc"}}[scale]
     generate_sequence(scene_config_from_dict(d), out)
     return read_sequence(out)
 
@@ -225,7 +228,7 @@ def main():
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--trajectories", nargs="+", default=["orbit", "handheld"])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scales", nargs="+", default=["depth", "stereo"], help="scale factors to run")
+    p.add_argument("--scales", nargs="+", default=["depth", "stereo", "imu"], help="scale factors to run")
     p.add_argument("--no-baseline", action="store_true", help="skip the SLAM without the Schur complement")
     args = p.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
@@ -247,6 +250,10 @@ def main():
                 seq = make_sequence(Path(tmp) / f"{traj}-stereo", args.frames, traj, args.seed, "stereo")
                 print(f"{traj}, {args.frames} frames, stereo (baseline 12 cm):")
                 slam_report(seq, "SLAM, stereo factor", SlamConfig(), "stereo")
+            if "imu" in args.scales:
+                seq = make_sequence(Path(tmp) / f"{traj}-imu", args.frames, traj, args.seed, "imu")
+                print(f"{traj}, {args.frames} frames, monocular colour + IMU (EuRoC ADIS16448 noise, 200 Hz):")
+                slam_report(seq, "SLAM, IMU factor", SlamConfig(), "imu")
 
 
 if __name__ == "__main__":

@@ -61,8 +61,10 @@ class ImuSlamConfig:
     prior that pins the monocular scale until the alignment (weak: a flow edge gives ~10^2);
     init_iterations : steps of the global visual-inertial BA right after the alignment;
     refine_span_factors : the scale is refined again (inertial-only, then a global BA) once the
-    map spans these multiples of the alignment's time span (ORB-SLAM3 refines at 5 s and 15 s),
-    and once more in finish; init_accel_bias_sigma : m/s^2, the accelerometer-bias prior of the
+    map spans these multiples of the alignment's time span (ORB-SLAM3 refines at 5 s and 15 s;
+    not in finish: the inertial-only step takes the visual map as exact, and over a whole
+    sequence the global visual-inertial BA weighs both better, measured 1.3 % against 0.5 % scale
+    error on the 300-frame orbit); init_accel_bias_sigma : m/s^2, the accelerometer-bias prior of the
     first refinement, at the alignment: over its few seconds bias and scale are hard to tell
     apart, so the bias is held near zero as in VINS-Mono's linear alignment and ORB-SLAM3's first
     inertial-only step; later refinements use the noise model's prior."""
@@ -498,8 +500,6 @@ class DenseSlam:
         self.R_nav_world = terms.R_nav_world
         self.timings["imu"] += time.perf_counter() - t0
         logger.info("inertial-only refinement over %d keyframes: scale x %.4f", n, factor)
-        if iterations <= 0:
-            return
         t0 = time.perf_counter()
         result = bundle_adjust(self._problem(members, set(range(1, n))),
                                replace(self.config.ba, iterations=iterations), self.config.use_schur,
@@ -532,8 +532,6 @@ class DenseSlam:
             raise ImuInitializationError(
                 f"the IMU never aligned with the visual trajectory ({n} keyframes over {span:.1f} s"
                 f"{'; last try: ' + self._imu_reason if self._imu_reason else ''}): no metric scale")
-        if self.imu_aligned and n >= 3:
-            self._refine_visual_inertial(0)
         if n >= 2:
             problem = self._problem(members, set(range(1, n)))
             terms = self._imu_terms(members, [True] * n, True, True)

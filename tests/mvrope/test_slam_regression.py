@@ -197,16 +197,23 @@ def stereo_sequence(tmp_path_factory):
     return read_sequence(out)
 
 
+def metric_errors(name, sequence, result):
+    """(SE(3) metrics, Sim(3) metrics, map scale ratio) of a SLAM result, printed."""
+    idx = [k.frame_index for k in result.keyframes]
+    est = np.stack([k.T_world_cam for k in result.keyframes])
+    se3 = trajectory_metrics(sequence.T_world_cam[idx], est, "se3")
+    sim3 = trajectory_metrics(sequence.T_world_cam[idx], est, "sim3")
+    ratio = map_scale_ratio(sequence, result)
+    print(f"{name}: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, map scale error "
+          f"{100 * abs(ratio - 1):.3f} %, trajectory Sim(3) scale error {100 * abs(sim3.scale - 1):.3f} %; "
+          f"timings {result.timings_s}")
+    return se3, sim3, ratio
+
+
 def test_slam_with_stereo_factor_is_metric_from_the_fixed_baseline_alone(stereo_sequence):
     result = run_slam(stereo_sequence, scale="stereo")
     kfs = result.keyframes
-    idx = [k.frame_index for k in kfs]
-    est = np.stack([k.T_world_cam for k in kfs])
-    se3 = trajectory_metrics(stereo_sequence.T_world_cam[idx], est, "se3")
-    sim3 = trajectory_metrics(stereo_sequence.T_world_cam[idx], est, "sim3")
-    ratio = map_scale_ratio(stereo_sequence, result)
-    print(f"stereo: {len(kfs)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, map scale error {100 * abs(ratio - 1):.3f} %, "
-          f"trajectory Sim(3) scale error {100 * abs(sim3.scale - 1):.3f} %")
+    se3, sim3, ratio = metric_errors("stereo", stereo_sequence, result)
     assert len(kfs) >= 4 and not result.events
     assert se3.ate_rmse_m < STEREO_ATE_M
     assert abs(ratio - 1) < MAP_SCALE_REL
@@ -264,13 +271,7 @@ def imu_sequence(imu_sequence_path):
 def test_slam_with_imu_factor_is_metric_from_monocular_colour_and_the_imu(imu_sequence):
     result = run_slam(imu_sequence, scale="imu")
     kfs = result.keyframes
-    idx = [k.frame_index for k in kfs]
-    est = np.stack([k.T_world_cam for k in kfs])
-    se3 = trajectory_metrics(imu_sequence.T_world_cam[idx], est, "se3")
-    sim3 = trajectory_metrics(imu_sequence.T_world_cam[idx], est, "sim3")
-    ratio = map_scale_ratio(imu_sequence, result)
-    print(f"imu: {len(kfs)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, map scale error {100 * abs(ratio - 1):.3f} %, "
-          f"trajectory Sim(3) scale error {100 * abs(sim3.scale - 1):.3f} %; timings {result.timings_s}")
+    se3, sim3, ratio = metric_errors("imu", imu_sequence, result)
     assert len(kfs) >= 10 and not result.events
     assert np.allclose(kfs[0].T_world_cam, np.eye(4))
     assert se3.ate_rmse_m < IMU_ATE_M
