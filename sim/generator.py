@@ -208,7 +208,7 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                 if rig.T_left_right is not None:
                     if rig.baseline_m not in right_views:
                         t0 = time.perf_counter()
-                        right_views[rig.baseline_m] = renderer.render(T_world_cam @ rig.T_left_right).color_rgb
+                        right_views[rig.baseline_m] = renderer.render_color(T_world_cam @ rig.T_left_right)
                         render_s += time.perf_counter() - t0
                     right_rgb = right_views[rig.baseline_m]
                 view = DepthView(rendered.depth_m, rendered.color_rgb, settled.intrinsics, right_rgb, rig.baseline_m)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from mvrope.geometry.transforms import invert_transform
@@ -19,20 +20,27 @@ from mvrope.types import BACKGROUND_ID
 
 @dataclass(frozen=True)
 class ObjectPixels:
-    """The object pixels of one frame, in a sparse form.
+    """The object pixels of one frame, in a sparse form, grouped by instance id (ascending).
 
     rows, cols : (M,) int pixel coordinates; inst_ids : (M,) uint8;
-    canonical : (M, 3) float32 canonical coordinates (NOCS - 0.5) of each pixel's surface point
+    canonical : (M, 3) float32 canonical coordinates (NOCS - 0.5) of each pixel's surface point;
+    blocks : inst_id -> (start, end), the contiguous run of that instance's pixels
     """
 
     rows: np.ndarray
     cols: np.ndarray
     inst_ids: np.ndarray
     canonical: np.ndarray
+    blocks: dict[int, tuple[int, int]]
 
     def visible_ids(self) -> list[int]:
         """Instance ids with at least one pixel, ascending."""
-        return np.flatnonzero(np.bincount(self.inst_ids, minlength=256)).tolist()
+        return list(self.blocks)
+
+    def canonical_of(self, inst_id: int) -> np.ndarray:
+        """(N, 3) canonical coordinates of the pixels of ``inst_id`` (a view, no copy)."""
+        start, end = self.blocks.get(inst_id, (0, 0))
+        return self.canonical[start:end]
 
 
 def object_pixels_canonical(depth_m: np.ndarray, inst_ids: np.ndarray, K: np.ndarray,
@@ -42,43 +50,56 @@ def object_pixels_canonical(depth_m: np.ndarray, inst_ids: np.ndarray, K: np.nda
     depth_m : (H, W) z-depth (m), 0 = none; inst_ids : (H, W) uint8, 255 = background; K : 3x3;
     T_cam_obj : inst_id -> (4, 4) object-to-camera pose; scale_m : inst_id -> box diagonal (m).
     Pixels are sorted by id (a stable radix sort of uint8) so each instance's points are one
-    contiguous block mapped by one affine transform. float32 arithmetic: its relative error of
-    1e-7 is 3e-5 of an 8-bit NOCS step, and the rendered depth is float32 anyway.
+    contiguous block, mapped by one affine transform of q = z [u, v, 1]:
+    canonical = (R K^-1 q + t) / scale with [R | t] = T_cam_obj^-1, evaluated by ``cv2.transform``
+    in float32 (single-threaded, no temporaries; a BLAS matmul here would start OpenBLAS threads
+    that fight the rasteriser for the two cores). float32's relative error of 1e-7 is 3e-5 of an
+    8-bit NOCS step, and the rendered depth is float32 anyway.
     """
     H, W = inst_ids.shape
     flat_ids = inst_ids.ravel()
-    index = np.flatnonzero((flat_ids != BACKGROUND_ID) & (depth_m.ravel() > 0))
+    flat_depth = depth_m.ravel()
+    on_object = flat_ids != BACKGROUND_ID
+    on_object &= flat_depth > 0
+    index = np.flatnonzero(on_object)
     ids = flat_ids[index]
     order = np.argsort(ids, kind="stable")
     index, ids = index[order], ids[order]
     rows, cols = np.divmod(index, W)
-    z = depth_m.ravel()[index].astype(np.float32)
-    p_cam = np.empty((index.size, 3), dtype=np.float32)
-    p_cam[:, 0] = (cols.astype(np.float32) - np.float32(K[0, 2])) * (z / np.float32(K[0, 0]))
-    p_cam[:, 1] = (rows.astype(np.float32) - np.float32(K[1, 2])) * (z / np.float32(K[1, 1]))
-    p_cam[:, 2] = z
-    canonical = np.empty_like(p_cam)
+    z = flat_depth[index].astype(np.float32, copy=False)
+    q = np.empty((index.size, 3), dtype=np.float32)
+    np.multiply(cols, z, out=q[:, 0], dtype=np.float32, casting="unsafe")
+    np.multiply(rows, z, out=q[:, 1], dtype=np.float32, casting="unsafe")
+    q[:, 2] = z
+    canonical = np.empty_like(q)
+    K_inv = np.linalg.inv(np.asarray(K, dtype=np.float64))
     counts = np.bincount(ids, minlength=256)
+    blocks = {}
     start = 0
     for inst_id in np.flatnonzero(counts).tolist():
-        end = start + counts[inst_id]
-        A = (invert_transform(T_cam_obj[inst_id])[:3] / scale_m[inst_id]).astype(np.float32)
-        canonical[start:end] = p_cam[start:end] @ A[:, :3].T + A[:, 3]
+        end = start + int(counts[inst_id])
+        A = invert_transform(T_cam_obj[inst_id])[:3] / scale_m[inst_id]
+        M = np.concatenate([A[:, :3] @ K_inv, A[:, 3:]], axis=1)
+        cv2.transform(q[start:end].reshape(-1, 1, 3), M, dst=canonical[start:end].reshape(-1, 1, 3))
+        blocks[inst_id] = (start, end)
         start = end
-    return ObjectPixels(rows, cols, ids, canonical)
+    return ObjectPixels(rows, cols, ids, canonical, blocks)
 
 
 def coord_image(pixels: ObjectPixels, height: int, width: int, rng: np.random.Generator) -> np.ndarray:
     """The NOCS data sets' 8-bit coord image (R = x, G = y, B = 1 - z of NOCS, times 255),
     rounded with a uniform dither drawn from ``rng`` (see ``mvrope.io.nocs_coord.encode_coord_rgb``)."""
     out = np.zeros((height, width, 3), dtype=np.uint8)
-    dither = rng.random(pixels.canonical.shape, dtype=np.float32) - np.float32(0.5)
-    out[pixels.rows, pixels.cols] = encode_coord_rgb(pixels.canonical, dither)
+    dither = rng.random(pixels.canonical.shape, dtype=np.float32)
+    dither -= np.float32(0.5)
+    rgb = np.ascontiguousarray(encode_coord_rgb(pixels.canonical, dither))
+    # one 3-byte item per pixel: numpy scatters whole pixels ~2x faster than (M, 3) rows
+    np.put(out.view("V3").reshape(-1), pixels.rows * width + pixels.cols, rgb.view("V3").reshape(-1))
     return out
 
 
 def handle_pixel_count(pixels: ObjectPixels, inst_id: int, handle_region: np.ndarray) -> int:
     """Number of pixels of ``inst_id`` whose canonical point lies inside ``handle_region`` [min, max]."""
-    pts = pixels.canonical[pixels.inst_ids == inst_id]
+    pts = pixels.canonical_of(inst_id)
     inside = np.all((pts >= handle_region[0]) & (pts <= handle_region[1]), axis=1)
     return int(inside.sum())

@@ -5,10 +5,13 @@ Import ``pyrender`` through :func:`import_pyrender`, never directly, so that:
 - ``PYOPENGL_PLATFORM`` defaults to ``egl`` (headless Mesa EGL; works with pyrender's PyOpenGL==3.1.0
   pin) unless the user chose a platform; OSMesa needs PyOpenGL>=3.1.7, which conflicts with that pin.
 - ``np.infty`` (removed in numpy 2, still used by pyrender for bounds and shadows) exists.
+- closing one EGL renderer leaves the others working (see ``_share_egl_display``).
 - the main framebuffer is single-sampled: pyrender always renders with 4x MSAA, which blends
   edge pixels, so instance ids read back from the frame would mix at object borders. With one sample
   per pixel every pixel shows exactly one surface, which exact ground truth needs; the colour image
   gets its anti-aliasing from the camera model (a lens blur) instead.
+- the lit passes use our own cheaper fragment shader (``shaders/lit_fast.frag``), and
+  :func:`freeze_lights` compiles a scene's light counts into it.
 """
 
 from __future__ import annotations
@@ -38,10 +41,39 @@ def _use_fast_lit_shader() -> None:
     def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
         if fragment_shader == "mesh.frag":
             fragment_shader = str(FAST_LIT_SHADER)  # os.path.join keeps an absolute path as is
+            defines = {**(defines or {}), **getattr(self, "_mvrope_light_defines", {})}  # freeze_lights
         return original(self, vertex_shader, fragment_shader, geometry_shader, defines)
 
     get_program._mvrope_fast = True
     ShaderProgramCache.get_program = get_program
+
+
+def _share_egl_display() -> None:
+    """Deleting a pyrender EGL renderer terminates the EGL display, which every renderer of the
+    process shares, and so breaks all the others; terminate it with the last live renderer only."""
+    from pyrender.platforms.egl import EGLPlatform
+
+    init_context, delete_context = EGLPlatform.init_context, EGLPlatform.delete_context
+    live = set()
+
+    def init_and_count(self):
+        init_context(self)
+        live.add(id(self))
+
+    def delete_last_terminates(self):
+        live.discard(id(self))
+        if not live or self._egl_display is None:
+            delete_context(self)
+            return
+        from OpenGL.EGL import eglDestroyContext
+
+        if self._egl_context is not None:
+            eglDestroyContext(self._egl_display, self._egl_context)
+            self._egl_context = None
+        self._egl_display = None
+
+    EGLPlatform.init_context = init_and_count
+    EGLPlatform.delete_context = delete_last_terminates
 
 
 def import_pyrender():
@@ -68,6 +100,8 @@ def import_pyrender():
 
     pyrender_renderer.glRenderbufferStorageMultisample = single_sample_storage
     _use_fast_lit_shader()
+    if os.environ.get("PYOPENGL_PLATFORM") == "egl":
+        _share_egl_display()
     _pyrender = pyrender
     return pyrender
 
@@ -83,3 +117,32 @@ def open_offscreen_renderer(width: int, height: int):
             f"cannot open an OpenGL context through {platform}: {type(exc).__name__}: {exc}; headless "
             f"rendering needs Mesa's EGL (scripts/setup.sh installs libegl1 libegl-mesa0 libgl1-mesa-dri)"
         ) from exc
+
+
+def freeze_lights(renderer, n_directional: int, n_point: int, n_spot: int) -> None:
+    """Promise ``renderer`` (an OffscreenRenderer) that its scene's lights never change.
+
+    - The lit shader is compiled for exactly these light counts: constant loop bounds let
+      llvmpipe unroll the light loops (see ``shaders/lit_fast.frag``).
+    - Each shader program gets the light uniforms once, instead of pyrender setting all of them
+      again for every mesh of every frame (~1 ms of Python per frame). GL programs keep their
+      uniform values, and with at most ``MAX_N_LIGHTS`` lights of a kind pyrender binds every
+      light for every mesh, so the values never differ between meshes.
+    """
+    from pyrender.constants import MAX_N_LIGHTS
+
+    counts = (n_directional, n_point, n_spot)
+    gl_renderer = renderer._renderer
+    gl_renderer._program_cache._mvrope_light_defines = dict(zip(
+        ("FIXED_N_DIRECTIONAL", "FIXED_N_POINT", "FIXED_N_SPOT"), (min(n, MAX_N_LIGHTS) for n in counts)))
+    if max(counts) > MAX_N_LIGHTS:
+        return  # pyrender then binds each mesh's nearest lights: per mesh, not once
+    bind_lighting = gl_renderer._bind_lighting
+    lit_programs = set()
+
+    def bind_lighting_once(scene, program, node, flags):
+        if program not in lit_programs:
+            bind_lighting(scene, program, node, flags)
+            lit_programs.add(program)
+
+    gl_renderer._bind_lighting = bind_lighting_once

@@ -5,6 +5,10 @@ opaque blending (pyrender's OPAQUE mode writes alpha unblended), the table, floo
 have alpha 1 (id 255 = background). With single-sample framebuffers (see ``pyrender_compat``)
 each pixel's colour, depth and id come from the same surface, so the NOCS map computed from depth,
 ids and poses (``sim.render.nocs_map``) is exact.
+
+Per frame, pyrender only holds the GL objects: ``sim.render.draw_list`` issues the draws and
+``sim.render.framebuffer`` reads colour, ids and depth back (pyrender's own per-frame Python and
+readback cost ~4 ms more per frame on the 2-core machine of issue 2).
 """
 
 from __future__ import annotations
@@ -15,11 +19,14 @@ import cv2
 import numpy as np
 import trimesh
 
+from mvrope.geometry.transforms import invert_transform
 from mvrope.types import Intrinsics
 from scenes.scene import Material, Scene
 from scenes.textures import make_texture
+from sim.render.draw_list import StaticDrawList
+from sim.render.framebuffer import linear_depth_m, read_rgba_depth
 from sim.render.gl_camera import gl_pose_from_cv, make_opencv_camera
-from sim.render.pyrender_compat import import_pyrender, open_offscreen_renderer
+from sim.render.pyrender_compat import freeze_lights, import_pyrender, open_offscreen_renderer
 
 SMOOTH_CATEGORIES = frozenset({"bottle", "bowl", "can", "mug"})
 """Surfaces of revolution get smooth normals; boxy categories keep their sharp edges."""
@@ -62,6 +69,19 @@ def _textured_quad(pyrender, size_xy: tuple[float, float], z: float, image: np.n
                                    indices=np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32),
                                    material=_pyrender_material(pyrender, white, alpha, texture))
     return pyrender.Mesh([primitive])
+
+
+def _draw_rank(node) -> int:
+    """Draw order for the depth test to reject hidden fragments before they are shaded.
+
+    pyrender sorts opaque meshes back to front and treats meshes with alpha < 1 (here: every
+    object, whose alpha carries its id) as transparent, drawn last; that shades the whole table
+    and floor under every object. All meshes here are opaque, so draw the objects (and
+    distractors), nearest first, then the table top, the slab under it (whose top face the table
+    top hides; drawn first, it would be shaded in full and then overdrawn) and the floor
+    (measured: ~1.4x faster lit passes).
+    """
+    return {"table_top": 1, "table_slab": 2, "floor": 3}.get(node.name, 0)
 
 
 class SceneRenderer:
@@ -110,18 +130,18 @@ class SceneRenderer:
         self._camera_node = self._scene.add(make_opencv_camera(intrinsics, znear_m, zfar_m), pose=np.eye(4))
         self._renderer = open_offscreen_renderer(intrinsics.width, intrinsics.height)
         self._renderer._renderer._sorted_mesh_nodes = self._front_to_back
+        kinds = [light.kind for light in scene.lights]
+        n_directional, n_point = kinds.count("directional"), kinds.count("point")
+        freeze_lights(self._renderer, n_directional, n_point, len(kinds) - n_directional - n_point)
+        # one pyrender pass uploads meshes and textures, compiles the programs and binds the
+        # lights; every later frame is drawn by the draw list (``sim.render.draw_list``)
+        self._renderer.render(self._scene, flags=pyrender.RenderFlags.RGBA)
+        self._draw_list = StaticDrawList(self._renderer._renderer, self._scene, _draw_rank)
 
     def _front_to_back(self, scene):
-        """Draw order for the depth test to reject hidden fragments before they are shaded.
-
-        pyrender sorts opaque meshes back to front and treats meshes with alpha < 1 (here: every
-        object, whose alpha carries its id) as transparent, drawn last; that shades the whole
-        table and floor under every object. All meshes here are opaque, so draw the objects
-        nearest first, then the table, then the floor (measured: ~1.4x faster lit passes).
-        """
+        """pyrender's draw order for this scene: the draw list's (see ``_draw_rank``)."""
         cam = scene.get_pose(scene.main_camera_node)[:3, 3]
-        rank = {"table_top": 1, "table_slab": 1, "floor": 2}
-        return sorted(scene.mesh_nodes, key=lambda n: (rank.get(n.name, 0),
+        return sorted(scene.mesh_nodes, key=lambda n: (_draw_rank(n),
                                                        float(np.linalg.norm(scene.get_pose(n)[:3, 3] - cam))))
 
     def _add_table(self, scene: Scene, floor_rng: np.random.Generator):
@@ -140,13 +160,42 @@ class SceneRenderer:
 
     def render(self, T_world_cam: np.ndarray) -> RenderedFrame:
         """Render the view of an OpenCV camera at T_world_cam (camera-to-world, 4x4)."""
-        self._scene.set_pose(self._camera_node, gl_pose_from_cv(np.asarray(T_world_cam, dtype=np.float64)))
-        rgba, depth = self._renderer.render(self._scene, flags=self._pyrender.RenderFlags.RGBA)
-        color = np.ascontiguousarray(rgba[..., :3])
+        self._submit(T_world_cam)
+        return self._convert(*self._read(with_depth=True))
+
+    def render_color(self, T_world_cam: np.ndarray) -> np.ndarray:
+        """Only the (H, W, 3) uint8 colour image (after the lens blur) of the view at T_world_cam:
+        what a stereo right view needs; skips reading and converting depth and ids."""
+        self._submit(T_world_cam)
+        rgba, _ = self._read(with_depth=False)
+        return self._color(cv2.flip(rgba, 0))
+
+    def _submit(self, T_world_cam: np.ndarray) -> None:
+        """Queue the drawing of one view (returns before the rasteriser has finished)."""
+        T_world_gl = gl_pose_from_cv(np.asarray(T_world_cam, dtype=np.float64))
+        self._scene.set_pose(self._camera_node, T_world_gl)  # for pyrender passes on this scene
+        self._renderer._platform.make_current()
+        camera = self._camera_node.camera
+        self._draw_list.draw(self._renderer._renderer._main_fb_ms, self.intrinsics.width, self.intrinsics.height,
+                             self._scene.bg_color, invert_transform(T_world_gl), camera.get_projection_matrix(),
+                             T_world_gl[:3, 3])
+
+    def _read(self, with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The raw buffers of the view ``_submit`` queued (its context is still current)."""
+        return read_rgba_depth(self._renderer._renderer, self.intrinsics.width, self.intrinsics.height,
+                               with_depth)
+
+    def _color(self, rgba: np.ndarray) -> np.ndarray:
+        color = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
         if self.blur_sigma_px > 0:
             color = cv2.GaussianBlur(color, (0, 0), self.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
-        return RenderedFrame(color_rgb=color, depth_m=np.ascontiguousarray(depth, dtype=np.float32),
-                             inst_ids=np.ascontiguousarray(rgba[..., 3]))
+        return color
+
+    def _convert(self, rgba_bottom_up: np.ndarray, window_depth: np.ndarray) -> RenderedFrame:
+        rgba = cv2.flip(rgba_bottom_up, 0)
+        camera = self._camera_node.camera
+        return RenderedFrame(color_rgb=self._color(rgba), inst_ids=cv2.extractChannel(rgba, 3),
+                             depth_m=linear_depth_m(window_depth, camera.znear, camera.zfar))
 
     def close(self):
         if self._renderer is not None:

@@ -17,6 +17,7 @@ from mvrope.types import CATEGORY_IDS
 from sim.config import load_scene_config
 from sim.generator import frame_ground_truth, generate_sequence, prepare_scene
 from sim.render.nocs_map import object_pixels_canonical
+from sim.render.pyrender_compat import import_pyrender
 from sim.render.scene_renderer import SceneRenderer
 
 ROTATION_TOL_DEG = 0.1
@@ -179,6 +180,48 @@ def test_exact_nocs_in_memory_is_within_one_step_and_unbiased(scene_file):
     assert np.all(np.abs(diff) <= 1.0 + 1e-9)
     assert np.all(np.abs(diff.mean(axis=0)) < 0.01)  # zero-mean to ~1/sqrt(N) of a step
     assert np.all(np.abs(pixels.canonical) <= 0.5 + 1e-6)  # every object pixel lies in its unit box
+
+
+def test_object_pixels_come_in_one_block_per_instance_in_raster_order(scene_file):
+    config = load_scene_config(scene_file)
+    settled = prepare_scene(config)
+    with SceneRenderer(settled.scene, settled.physics.T_world_obj, settled.physics.T_world_distractor,
+                       settled.intrinsics) as renderer:
+        T = settled.T_world_cam[1]
+        frame = renderer.render(T)
+    T_cam_world = invert_transform(T)
+    objects = {o.inst_id: o for o in settled.scene.objects}
+    pixels = object_pixels_canonical(frame.depth_m, frame.inst_ids, settled.intrinsics.K,
+                                     {i: T_cam_world @ settled.physics.T_world_obj[i] for i in objects},
+                                     {i: o.scale_m for i, o in objects.items()})
+    assert pixels.visible_ids() == sorted(set(np.unique(frame.inst_ids).tolist()) - {255})
+    end = 0
+    for inst_id in pixels.visible_ids():
+        start, end_k = pixels.blocks[inst_id]
+        assert start == end  # blocks tile the pixel list in ascending id order
+        end = end_k
+        rows, cols = np.nonzero(frame.inst_ids == inst_id)  # raster order
+        assert np.array_equal(pixels.rows[start:end], rows) and np.array_equal(pixels.cols[start:end], cols)
+        assert np.all(pixels.inst_ids[start:end] == inst_id)
+        assert pixels.canonical_of(inst_id).shape == (end - start, 3)
+    assert end == pixels.canonical.shape[0]
+
+
+def test_renderer_reads_back_what_pyrender_reads_back(scene_file):
+    # The renderer reads the framebuffer itself (no resolve blits, vectorised depth): the same
+    # depth bit for bit, the same ids and colour; its colour-only view is the full view's colour.
+    config = load_scene_config(scene_file)
+    settled = prepare_scene(config)
+    with SceneRenderer(settled.scene, settled.physics.T_world_obj, settled.physics.T_world_distractor,
+                       settled.intrinsics, blur_sigma_px=0.0) as renderer:
+        T = settled.T_world_cam[3]
+        frame = renderer.render(T)
+        rgba, depth = renderer._renderer.render(renderer._scene, flags=import_pyrender().RenderFlags.RGBA)
+        color_only = renderer.render_color(T)
+    assert frame.depth_m.dtype == np.float32 and np.array_equal(frame.depth_m, depth)
+    assert np.array_equal(frame.inst_ids, rgba[..., 3]) and np.array_equal(frame.color_rgb, rgba[..., :3])
+    assert np.array_equal(color_only, frame.color_rgb)
+    assert len(set(np.unique(frame.inst_ids).tolist()) - {255}) >= 2  # objects in view, not only the table
 
 
 def test_same_seed_same_bytes_and_another_seed_differs(scene_file, tmp_path):

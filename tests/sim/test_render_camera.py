@@ -1,4 +1,5 @@
-"""The renderer's pixel convention is OpenCV's, to a tenth of a pixel (issue 2)."""
+"""The renderer's pixel convention is OpenCV's, to a tenth of a pixel (issue 2); its fast paths
+(depth readback, compiled-in light counts, several renderers) give what pyrender gives."""
 
 import numpy as np
 import pytest
@@ -8,8 +9,9 @@ from scipy.ndimage import binary_erosion
 from mvrope.geometry.camera import backproject_depth_map
 from mvrope.geometry.transforms import make_transform, rotation_about_axis
 from mvrope.types import Intrinsics
-from sim.render.gl_camera import gl_pose_from_cv, make_opencv_camera
-from sim.render.pyrender_compat import import_pyrender
+from sim.render.framebuffer import linear_depth_m
+from sim.render.gl_camera import gl_pose_from_cv, make_opencv_camera, opencv_projection_matrix
+from sim.render.pyrender_compat import freeze_lights, import_pyrender
 
 PIXEL_TOL = 0.1
 """The issue's bound on where a point lands against where the intrinsics project it (px)."""
@@ -96,3 +98,77 @@ def test_instance_ids_are_exact_at_object_borders():
     ids, _ = render([(a, make_transform(rotation_about_axis([0, 1, 1], 0.7), [0.05, 0, 1.0])),
                      (b, make_transform(np.eye(3), [-0.1, 0.05, 0.9]))])
     assert set(np.unique(ids).tolist()) == {1, 2, 255}
+
+
+WINDOW_DEPTH_REL_TOL = 2e-5
+"""float32 window depth near 1 resolves 6e-8, i.e. a relative depth step of z / znear * 6e-8
+(4.5e-6 at 1.5 m with znear 0.02 m); 2e-5 bounds it over the 0.1-5 m range tested."""
+LIT_LSB_TOL = 1
+"""Compiled-in light counts reorder float operations in the shader: at most one 8-bit step."""
+LIT_CHANGED_FRACTION_TOL = 1e-3
+"""... and on almost no pixels (measured: a few pixels of a 640x480 frame)."""
+
+
+def test_linear_depth_inverts_the_projection_and_flips_rows_to_top_down():
+    znear, zfar = 0.02, 20.0
+    P = opencv_projection_matrix(INTR, znear, zfar)
+    z = np.linspace(0.1, 5.0, 48, dtype=np.float64).reshape(6, 8)
+    z_ndc = (P[2, 2] * -z + P[2, 3]) / z  # eye-space point (0, 0, -z): w = z
+    window = (0.5 * z_ndc + 0.5).astype(np.float32)
+    window[-1, 0] = 1.0  # nothing drawn at the bottom-left pixel of the GL buffer
+    got = linear_depth_m(window, znear, zfar)
+    assert got.dtype == np.float32 and got[0, 0] == 0.0  # ... which is the top-left of the image
+    expected = z[::-1]
+    on = got > 0
+    assert on.sum() == z.size - 1
+    assert np.all(np.abs(got[on] - expected[on]) < WINDOW_DEPTH_REL_TOL * expected[on])
+
+
+def _lit_scene(pyrender):
+    scene = pyrender.Scene(bg_color=[0.1, 0.1, 0.1, 1.0], ambient_light=[0.2, 0.2, 0.2])
+    material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[0.8, 0.5, 0.3, 1.0], metallicFactor=0.3,
+                                                  roughnessFactor=0.4)
+    scene.add(pyrender.Mesh.from_trimesh(trimesh.creation.icosphere(subdivisions=4, radius=0.3),
+                                         material=material), pose=make_transform(np.eye(3), [0.05, 0.0, 1.2]))
+    down = make_transform(rotation_about_axis([1.0, 0.0, 0.0], np.pi), [0.0, 0.0, 0.0])  # looks down +z
+    scene.add(pyrender.DirectionalLight(color=[1.0, 1.0, 0.9], intensity=2.0), pose=down)
+    scene.add(pyrender.PointLight(color=[1.0, 0.9, 0.8], intensity=1.5), pose=make_transform(np.eye(3), [0.5, -0.4, 0.3]))
+    scene.add(pyrender.PointLight(color=[0.7, 0.8, 1.0], intensity=1.0), pose=make_transform(np.eye(3), [-0.6, 0.2, 0.5]))
+    scene.add(pyrender.SpotLight(color=[1.0, 1.0, 1.0], intensity=3.0, outerConeAngle=0.6), pose=down)
+    scene.add(make_opencv_camera(INTR), pose=gl_pose_from_cv(np.eye(4)))
+    return scene
+
+
+def test_frozen_light_counts_render_the_same_lit_image():
+    # 1 directional, 2 point and 1 spot light: each loop of the shader is exercised
+    pyrender = import_pyrender()
+    images = []
+    for freeze in (False, True):
+        renderer = pyrender.OffscreenRenderer(INTR.width, INTR.height)
+        if freeze:
+            freeze_lights(renderer, 1, 2, 1)
+        try:
+            for _ in range(2):  # the second frame uses the light uniforms bound once, in the first
+                color, _ = renderer.render(_lit_scene(pyrender))
+        finally:
+            renderer.delete()
+        images.append(color.astype(int))
+    diff = np.abs(images[0] - images[1])
+    assert images[0].std() > 20  # lit, shaded: not a flat image
+    assert diff.max() <= LIT_LSB_TOL and np.mean(diff > 0) < LIT_CHANGED_FRACTION_TOL
+
+
+def test_closing_one_renderer_leaves_another_working():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    pyrender = import_pyrender()
+    first = pyrender.OffscreenRenderer(INTR.width, INTR.height)
+    try:
+        ids, _ = render([(sphere, make_transform(np.eye(3), [0.0, 0.0, 1.0]))])  # opens and deletes a second
+        assert np.any(ids == 1)
+        scene = pyrender.Scene(ambient_light=[1, 1, 1])
+        scene.add(pyrender.Mesh.from_trimesh(sphere), pose=make_transform(np.eye(3), [0.0, 0.0, 1.0]))
+        scene.add(make_opencv_camera(INTR), pose=gl_pose_from_cv(np.eye(4)))
+        _, depth = first.render(scene)
+        assert np.isclose(depth[INTR.height // 2, INTR.width // 2], 0.9, atol=0.01)
+    finally:
+        first.delete()

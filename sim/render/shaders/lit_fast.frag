@@ -3,6 +3,10 @@
 // Lambert diffuse plus a normalised Blinn-Phong lobe whose exponent follows the glTF roughness,
 // metals tinting their highlight by the base colour; sRGB decoded and encoded as gamma 2.
 // pyrender sets the uniforms by name (unused ones are ignored).
+// FIXED_N_DIRECTIONAL / FIXED_N_POINT / FIXED_N_SPOT (defines, see pyrender_compat.freeze_lights)
+// make the light counts compile-time constants: llvmpipe then unrolls the loops and reads the
+// lights as scalars instead of running a masked loop with per-lane indexed uniforms (measured:
+// lit pass 44 -> 25 ms at 640x480; the same pixels up to float rounding, a few per frame off by 1).
 
 struct DirectionalLight { vec3 color; float intensity; vec3 direction; };
 struct PointLight { vec3 color; float intensity; float range; vec3 position; };
@@ -43,6 +47,16 @@ in vec4 color_multiplier;
 
 out vec4 frag_color;
 
+#ifdef FIXED_N_DIRECTIONAL
+const int N_DIRECTIONAL = FIXED_N_DIRECTIONAL;
+const int N_POINT = FIXED_N_POINT;
+const int N_SPOT = FIXED_N_SPOT;
+#else
+#define N_DIRECTIONAL n_directional_lights
+#define N_POINT n_point_lights
+#define N_SPOT n_spot_lights
+#endif
+
 vec3 shade(vec3 n, vec3 v, vec3 l, vec3 radiance, vec3 diffuse, vec3 specular, float shininess)
 {
     float nl = max(dot(n, l), 0.0);
@@ -79,17 +93,17 @@ void main()
     if (dot(n, v) < 0.0) n = -n;  // double-sided thin parts
 
     vec3 colour = ambient_light * base.rgb + material.emissive_factor;
-    for (int i = 0; i < n_directional_lights; i++) {
+    for (int i = 0; i < N_DIRECTIONAL; i++) {
         vec3 radiance = directional_lights[i].intensity * directional_lights[i].color;
         colour += shade(n, v, -directional_lights[i].direction, radiance, diffuse, specular, shininess);
     }
-    for (int i = 0; i < n_point_lights; i++) {
+    for (int i = 0; i < N_POINT; i++) {
         vec3 d = point_lights[i].position - frag_position;
         float dist2 = dot(d, d);
         vec3 radiance = point_lights[i].intensity / dist2 * point_lights[i].color;
         colour += shade(n, v, d * inversesqrt(dist2), radiance, diffuse, specular, shininess);
     }
-    for (int i = 0; i < n_spot_lights; i++) {
+    for (int i = 0; i < N_SPOT; i++) {
         vec3 d = spot_lights[i].position - frag_position;
         float dist2 = dot(d, d);
         vec3 l = d * inversesqrt(dist2);
