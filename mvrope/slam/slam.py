@@ -88,7 +88,11 @@ class SlamConfig:
     finish (0 = none); output_consistency_rel : full-res
     sensor depth is kept where it agrees with the BA depth within this relative band;
     output_smooth_rel : the BA depth is upsampled where neighbouring cells agree within this band
-    (not across depth edges); use_schur :
+    (not across depth edges); remeasure_px : a refine pass measures the new edges again only
+    where the BA moved their prediction by more than this (median, full-resolution px; DIS
+    errs by ~0.2 px): 0.5 skips 10-12 of ~30 second passes on the 120-frame orbit and
+    hand-held with ATE unchanged (1.22 / 1.41 mm against 1.28 / 1.41 mm re-measuring always);
+    use_schur :
     False solves the full BA system instead (the benchmark's baseline)."""
 
     motion: MotionFilterConfig = field(default_factory=MotionFilterConfig)
@@ -105,6 +109,7 @@ class SlamConfig:
     output_consistency_rel: float = 0.03
     output_smooth_rel: float = 0.05
     use_schur: bool = True
+    remeasure_px: float = 0.5
     imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
 
 
@@ -189,6 +194,7 @@ class DenseSlam:
         self.events: list[TrackingEvent] = []
         self._track_flow = None
         self._n_frames = 0
+        self.passes_skipped = 0
         self.timings = {"flow": 0.0, "ba": 0.0, "track": 0.0, "final_ba": 0.0, "imu": 0.0}
 
     @property
@@ -359,9 +365,14 @@ class DenseSlam:
         free = {k for k in active[-cfg.window:] if k != 0}
         saved = [(self.kfs[k].T_cam_world, self.kfs[k].inv_depth, self.kfs[k].velocity, self.kfs[k].bias)
                  for k in active[:-1]]
+        measured_uv = None
         for p in range(1 + cfg.refine_passes):
+            if measured_uv is not None and self._prediction_shift_px(active, free, new, measured_uv) < cfg.remeasure_px:
+                self.passes_skipped += 1
+                break
             for k in neighbours:
                 self._measure_edges(k, new)
+            measured_uv = self._new_edge_prediction(active, free, new)[0]
             t0 = time.perf_counter()
             problem = self._problem(active, free)
             terms = self._imu_terms(active, [k in free for k in active])
@@ -506,6 +517,22 @@ class DenseSlam:
                                covariance=False, extra=self._imu_terms(members, [True] * n, True, True))
         self._store(members, result.problem, result.extra)
         self.timings["ba"] += time.perf_counter() - t0
+
+    def _new_edge_prediction(self, active: list[int], free: set[int], new: int):
+        """Where the current estimate puts the cells of the new keyframe's edges: (uv (E', M, 2)
+        grid px, confident and valid (E', M))."""
+        problem = self._problem(active, free)
+        uv, _, _, valid = reproject(problem, problem.T_cam_world, problem.inv_depth)
+        n = active.index(new)
+        sel = (problem.ii == n) | (problem.jj == n)
+        return uv[sel], valid[sel] & (problem.weight[sel] > CONFIDENT)
+
+    def _prediction_shift_px(self, active, free, new, measured_uv) -> float:
+        """Median shift (full-resolution px) of the new edges' prediction since they were measured."""
+        uv, ok = self._new_edge_prediction(active, free, new)
+        if not ok.any():
+            return np.inf
+        return float(np.median(np.linalg.norm(uv - measured_uv, axis=-1)[ok]) * self.grid.factor)
 
     def _explained_fraction(self, problem: BAProblem, n: int) -> float:
         uv, _, _, valid = reproject(problem, problem.T_cam_world, problem.inv_depth)
