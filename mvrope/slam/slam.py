@@ -49,6 +49,15 @@ MIN_CONFIDENT_FRACTION = 0.05
 """A new keyframe's edges need confident flow on at least 5 % of their cells to be judged at all."""
 
 
+COVARIANCE_INFLATION = {"depth": 15.0, "stereo": 7.0, "imu": 15.0}
+"""The BA's pose covariance treats every cell's flow as independent, but neighbouring cells'
+errors are correlated, so it is over-confident: against the generator's ground truth, the
+relative keyframe poses' NEES (6 for a consistent 6-dof estimate) came out 90 / 92 (depth,
+orbit / hand-held), 42 (stereo) and 91 (IMU) on 120-frame small-preset sequences. The output
+covariances are multiplied by NEES / 6, rounded (calibrated on generated data, as the
+platform is for)."""
+
+
 class ImuInitializationError(MvropeError):
     """The IMU never aligned with the visual trajectory: no metric scale."""
 
@@ -92,7 +101,8 @@ class SlamConfig:
     where the BA moved their prediction by more than this (median, full-resolution px; DIS
     errs by ~0.2 px): 0.5 skips 10-12 of ~30 second passes on the 120-frame orbit and
     hand-held with ATE unchanged (1.22 / 1.41 mm against 1.28 / 1.41 mm re-measuring always);
-    use_schur :
+    covariance_inflation : factor on the output pose covariances (None: COVARIANCE_INFLATION
+    of the scale factor); use_schur :
     False solves the full BA system instead (the benchmark's baseline)."""
 
     motion: MotionFilterConfig = field(default_factory=MotionFilterConfig)
@@ -110,6 +120,7 @@ class SlamConfig:
     output_smooth_rel: float = 0.05
     use_schur: bool = True
     remeasure_px: float = 0.5
+    covariance_inflation: float | None = None
     imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
 
 
@@ -548,6 +559,12 @@ class DenseSlam:
         """(frame index, T_world_cam (4, 4)) of every keyframe so far, as the local BA left them."""
         return [(kf.frame_index, np.linalg.inv(kf.T_cam_world)) for kf in self.kfs]
 
+    def _covariance_inflation(self) -> float:
+        if self.config.covariance_inflation is not None:
+            return self.config.covariance_inflation
+        mode = "imu" if self.imu is not None else "stereo" if self.T_right_left is not None else "depth"
+        return COVARIANCE_INFLATION[mode]
+
     def finish(self) -> SlamResult:
         """Global BA over all keyframes (the first fixed) and the keyframes with covariances."""
         t0 = time.perf_counter()
@@ -572,7 +589,8 @@ class DenseSlam:
             T_world_cam = np.linalg.inv(kf.T_cam_world)
             cov_rel = None
             if k >= 1 and covariance is not None:
-                cov_rel = relative_covariance(covariance, k, self.kfs[k - 1].T_cam_world, kf.T_cam_world)
+                cov_rel = self._covariance_inflation() * relative_covariance(
+                    covariance, k, self.kfs[k - 1].T_cam_world, kf.T_cam_world)
             out.append(SlamKeyframe(kf.frame_index, kf.timestamp_s, T_world_cam, self._output_depth(kf),
                                     kf.inv_depth.reshape(self.grid.h, self.grid.w).copy(), cov_rel))
         return SlamResult(tuple(out), tuple(self.events), self._n_frames, dict(self.timings))

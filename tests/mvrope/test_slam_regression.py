@@ -102,6 +102,25 @@ def test_keyframe_relative_covariances_are_symmetric_positive_definite_except_th
         assert np.allclose(c, c.T) and np.all(np.linalg.eigvalsh(c) > 0)
 
 
+NEES_RANGE = (6 / 3, 6 * 3)
+"""A consistent 6-dof covariance has mean NEES 6; the calibrated inflation (COVARIANCE_INFLATION,
+from 120-frame sequences) must keep this shorter, slower one within a factor 3 of it. Without
+the inflation it is ~15x over-confident."""
+
+
+def test_keyframe_covariances_are_consistent_with_the_true_relative_pose_errors(sequence, result):
+    import gtsam
+
+    nees = []
+    for a, b in zip(result.keyframes, result.keyframes[1:]):
+        est = np.linalg.inv(a.T_world_cam) @ b.T_world_cam
+        gt = np.linalg.inv(sequence.T_world_cam[a.frame_index]) @ sequence.T_world_cam[b.frame_index]
+        e = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(gt) @ est))  # [rot, trans], as covariance_rel
+        nees.append(e @ np.linalg.solve(b.covariance_rel, e))
+    print(f"relative pose NEES: mean {np.mean(nees):.1f} over {len(nees)} keyframe pairs")
+    assert NEES_RANGE[0] < np.mean(nees) < NEES_RANGE[1]
+
+
 def test_frames_fed_one_at_a_time_give_keyframes_as_they_come_and_the_global_ba_keeps_them(sequence):
     from mvrope.slam.slam import DenseSlam
 
