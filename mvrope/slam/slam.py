@@ -69,14 +69,16 @@ class ImuSlamConfig:
     mono_gauge_info : information (m^2) per cell of the first keyframe's unit inverse-depth
     prior that pins the monocular scale until the alignment (weak: a flow edge gives ~10^2);
     init_iterations : steps of the global visual-inertial BA right after the alignment;
-    refine_span_factors : the scale is refined again (inertial-only, then a global BA) once the
-    map spans these multiples of the alignment's time span (ORB-SLAM3 refines at 5 s and 15 s;
-    not in finish: the inertial-only step takes the visual map as exact, and over a whole
-    sequence the global visual-inertial BA weighs both better, measured 1.3 % against 0.5 % scale
-    error on the 300-frame orbit); init_accel_bias_sigma : m/s^2, the accelerometer-bias prior of the
-    first refinement, at the alignment: over its few seconds bias and scale are hard to tell
-    apart, so the bias is held near zero as in VINS-Mono's linear alignment and ORB-SLAM3's first
-    inertial-only step; later refinements use the noise model's prior."""
+    refine_span_factors : a global visual-inertial BA over all keyframes runs again once the map
+    spans these multiples of the alignment's time span (ORB-SLAM3 refines at 5 s and 15 s), and
+    in finish; inertial_only : each of those (and the one at the alignment) starts with
+    ORB-SLAM3's inertial-only scale refinement (:func:`mvrope.slam.imu_alignment.refine_inertial_only`).
+    It takes the visual map as exact; off by default: on four 300-frame sequences (orbit and
+    hand-held, seeds 0 and 1) the final scale errors were 0.50 / 1.12 / 2.51 / 0.18 % with it
+    and 0.82 / 0.50 / 2.31 / 0.20 % without; init_accel_bias_sigma : m/s^2, its
+    accelerometer-bias prior at the alignment: over those few seconds bias and scale are hard
+    to tell apart, so the bias is held near zero as in VINS-Mono's linear alignment and
+    ORB-SLAM3's first inertial-only step; later refinements use the noise model's prior."""
 
     init_keyframes: int = 10
     init_min_s: float = 1.5
@@ -84,6 +86,7 @@ class ImuSlamConfig:
     init_iterations: int = 6
     refine_span_factors: tuple[float, ...] = (2.0, 4.0)
     init_accel_bias_sigma: float = 0.02
+    inertial_only: bool = False
 
 
 @dataclass(frozen=True)
@@ -507,21 +510,23 @@ class DenseSlam:
             kf.inv_depth = kf.inv_depth / factor
 
     def _refine_visual_inertial(self, iterations: int, accel_bias_sigma: float | None = None) -> None:
-        """Inertial-only scale refinement over all keyframes, then a global visual-inertial BA."""
+        """A global visual-inertial BA over all keyframes (after the inertial-only scale
+        refinement, where configured)."""
         t0 = time.perf_counter()
         n = len(self.kfs)
         members = list(range(n))
         T_cw = np.stack([kf.T_cam_world for kf in self.kfs])
-        terms = self._imu_terms(members, [True] * n, True, True)
-        if accel_bias_sigma is not None:
-            terms = replace(terms, noise=replace(terms.noise, accel_bias_sigma=accel_bias_sigma))
-        factor, terms = refine_inertial_only(terms, T_cw)
-        self._rescale(factor)
-        for k, kf in enumerate(self.kfs):
-            kf.velocity, kf.bias = terms.velocities[k], terms.biases[k]
-        self.R_nav_world = terms.R_nav_world
-        self.timings["imu"] += time.perf_counter() - t0
-        logger.info("inertial-only refinement over %d keyframes: scale x %.4f", n, factor)
+        if self.config.imu.inertial_only:
+            terms = self._imu_terms(members, [True] * n, True, True)
+            if accel_bias_sigma is not None:
+                terms = replace(terms, noise=replace(terms.noise, accel_bias_sigma=accel_bias_sigma))
+            factor, terms = refine_inertial_only(terms, T_cw)
+            self._rescale(factor)
+            for k, kf in enumerate(self.kfs):
+                kf.velocity, kf.bias = terms.velocities[k], terms.biases[k]
+            self.R_nav_world = terms.R_nav_world
+            self.timings["imu"] += time.perf_counter() - t0
+            logger.info("inertial-only refinement over %d keyframes: scale x %.4f", n, factor)
         t0 = time.perf_counter()
         result = bundle_adjust(self._problem(members, set(range(1, n))),
                                replace(self.config.ba, iterations=iterations), self.config.use_schur,
