@@ -1,30 +1,47 @@
-"""The stereo scale factor: left-to-right flow of each keyframe for the fixed-extrinsic terms.
+"""The stereo scale factor: each keyframe's left-to-right correspondence for the fixed-extrinsic terms.
 
-Paper Sec. III-A, eq. (2): E = E_r + sum_i ||P_ii' - Pi(tau(T_c'c, Pi^-1(d_i)))||^2, the right
-camera's extrinsic fixed, so the terms touch only the depths (DROID-SLAM's stereo edge (i, i),
-with the true baseline instead of its hard-coded 0.1). The pair must be rectified with equal
-intrinsics (T_left_right a pure translation). The flow is measured by the flow estimator around
-an initial disparity from OpenCV's semi-global matching (Hirschmueller 2008), which also gives
-each keyframe's initial inverse depth.
+Paper Sec. III-A, eq. (2): E = E_r + sum_i ||P_ii' - Pi(tau(T_c'c, Pi^-1(d_i)))||^2. The right
+camera's extrinsic is fixed, so these terms touch only the depths (DROID-SLAM's stereo edge
+(i, i), with the true baseline instead of its hard-coded 0.1). The pair must be rectified with
+equal intrinsics (T_left_right a pure translation along x). P_ii' comes from the keyframe's dense
+stereo depth (:mod:`mvrope.slam.stereo_depth`). It is pooled to the grid the way the depth factor
+pools sensor depth (:func:`mvrope.slam.scale_depth.depth_prior`): a cell lands at
+u - (f b / 8) / z in the right image. The full-resolution depth is the keyframe's output depth.
 """
 
 from __future__ import annotations
 
-import cv2
+from dataclasses import dataclass
+
 import numpy as np
 
 from mvrope.errors import MvropeError
-from mvrope.slam.flow import pixel_confidence, pool_flow, texture_weight, to_gray
 from mvrope.slam.grid import Grid
 from mvrope.slam.scale_depth import DepthPriorConfig, depth_prior
+from mvrope.slam.stereo_depth import StereoDepthConfig, stereo_depth
 
 RECTIFIED_TOL = 1e-6
 """T_left_right must be a pure translation along x (rectified pair), to round-off."""
-MIN_DISPARITY_PX = 1.0
 
 
 class StereoSetupError(MvropeError):
     """The stereo pair is not rectified with a baseline along x."""
+
+
+@dataclass(frozen=True)
+class StereoKeyframe:
+    """A keyframe's stereo measurement.
+
+    target_uv : (M, 2) grid px where each cell lands in the right image; weight : (M,) confidence
+    in [0, 1] (0 = no measurement); inv_depth : (M,) 1/m, the pooled stereo inverse depth (0 where
+    none), the initial BA depth; depth_m : (H, W) float32 full-resolution stereo depth (m), 0 where
+    invalid.
+    """
+
+    target_uv: np.ndarray
+    weight: np.ndarray
+    inv_depth: np.ndarray
+    depth_m: np.ndarray
 
 
 def baseline_m(T_right_left: np.ndarray) -> float:
@@ -35,23 +52,16 @@ def baseline_m(T_right_left: np.ndarray) -> float:
     return float(-t[0])
 
 
-def stereo_measurement(flow_estimator, rgb_left: np.ndarray, rgb_right: np.ndarray, K: np.ndarray, grid: Grid,
-                       T_right_left: np.ndarray, depth_config: DepthPriorConfig = DepthPriorConfig()):
-    """(target (M, 2) grid px in the right image, weight (M,), initial inverse depth (M,) 1/m, 0 where unknown)."""
+def stereo_keyframe(rgb_left: np.ndarray, rgb_right: np.ndarray, K: np.ndarray, grid: Grid,
+                    T_right_left: np.ndarray, depth_config: DepthPriorConfig = DepthPriorConfig(),
+                    stereo_config: StereoDepthConfig = StereoDepthConfig()) -> StereoKeyframe:
+    """Dense stereo depth of a keyframe and its pooled right-image targets (see the module docstring)."""
     b = baseline_m(T_right_left)
-    gl, gr = to_gray(rgb_left), to_gray(rgb_right)
-    n_disp = int(np.ceil(K[0, 0] * b / 0.3 / 16)) * 16  # down to 30 cm
-    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=max(n_disp, 16), blockSize=5, P1=8 * 25, P2=32 * 25,
-                                 uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, disp12MaxDiff=1)
-    disp = sgbm.compute(gl, gr).astype(np.float32) / 16.0
-    ok = disp >= MIN_DISPARITY_PX
-    init = np.zeros(gl.shape + (2,), np.float32)
-    init[..., 0] = np.where(ok, -disp, 0.0)
-    flow = flow_estimator.flow(gl, gr, init)
-    conf = pixel_confidence(gl, gr, flow, None)
-    conf *= np.abs(flow[..., 1]) < 1.0  # a rectified pair has no vertical flow
-    pooled = pool_flow(flow, conf, grid)
-    weight = pooled.weight * texture_weight(gl, grid)
-    depth = np.where(ok, K[0, 0] * b / np.maximum(disp, MIN_DISPARITY_PX), 0.0)
-    init_prior = depth_prior(depth, grid, depth_config)
-    return pooled.target_uv.reshape(-1, 2), weight.reshape(-1), init_prior.inv_depth.reshape(-1)
+    depth = stereo_depth(rgb_left, rgb_right, float(K[0, 0]), b, stereo_config).depth_m
+    pooled = depth_prior(depth, grid, depth_config)
+    q = pooled.inv_depth
+    target = grid.uv().copy()
+    target[..., 0] -= grid.fx * b * q           # rectified: the right camera sees the cell b f q px to the left
+    weight = (pooled.info > 0).astype(np.float64)
+    return StereoKeyframe(target.reshape(-1, 2), weight.reshape(-1), q.reshape(-1), depth)
+

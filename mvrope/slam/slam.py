@@ -37,7 +37,7 @@ from mvrope.slam.imu_alignment import align_visual_inertial, refine_inertial_onl
 from mvrope.slam.imu_preintegration import ImuNoise, preintegrate
 from mvrope.slam.scale_depth import DepthPrior, DepthPriorConfig, depth_prior
 from mvrope.slam.scale_imu import GyroTerms, ImuTerms
-from mvrope.slam.scale_stereo import stereo_measurement
+from mvrope.slam.scale_stereo import stereo_keyframe
 from mvrope.types import ImuSamples, Intrinsics
 
 logger = logging.getLogger(__name__)
@@ -209,7 +209,7 @@ class DenseSlam:
         self._track_flow = None
         self._n_frames = 0
         self.passes_skipped = 0
-        self.timings = {"flow": 0.0, "ba": 0.0, "track": 0.0, "final_ba": 0.0, "imu": 0.0}
+        self.timings = {"flow": 0.0, "stereo": 0.0, "ba": 0.0, "track": 0.0, "final_ba": 0.0, "imu": 0.0}
 
     @property
     def imu_aligned(self) -> bool:
@@ -225,7 +225,7 @@ class DenseSlam:
         if not self.kfs:
             if texture_weight(to_gray(rgb), self.grid).mean() < self.config.min_texture_fraction:
                 return self._lost(frame_index, LOST_TEXTURE, "first frame has no texture")
-            prior, stereo, init = self._measurements(rgb, depth_m, right_rgb)
+            prior, stereo, init, depth_m = self._measurements(rgb, depth_m, right_rgb)
             d = self._fill(init, None, None)
             self.kfs.append(_Keyframe(frame_index, timestamp_s, rgb, depth_m, prior, np.eye(4), d, stereo))
             return None
@@ -247,26 +247,26 @@ class DenseSlam:
         return None
 
     def _measurements(self, rgb, depth_m, right_rgb):
-        """(depth prior, stereo edge or None, initial inverse depth (M,), 0 = unknown) of a new keyframe."""
+        """(depth prior, stereo edge or None, initial inverse depth (M,), 0 = unknown, full-resolution
+        depth (H, W) m or None: the sensor's, or the stereo pair's) of a new keyframe."""
         if self.imu is not None:
             zero = np.zeros((self.grid.h, self.grid.w))
             if not self.kfs:  # the monocular gauge: unit inverse depth, weakly
                 gauge = DepthPrior(np.ones_like(zero), np.full_like(zero, self.config.imu.mono_gauge_info))
-                return gauge, None, gauge.inv_depth.reshape(-1)
-            return DepthPrior(zero, zero), None, zero.reshape(-1)
+                return gauge, None, gauge.inv_depth.reshape(-1), depth_m
+            return DepthPrior(zero, zero), None, zero.reshape(-1), depth_m
         if self.T_right_left is None:
             if depth_m is None:
                 raise ValueError("DenseSlam without a stereo extrinsic needs sensor depth")
             prior = depth_prior(depth_m, self.grid, self.config.depth)
-            return prior, None, prior.inv_depth.reshape(-1)
+            return prior, None, prior.inv_depth.reshape(-1), depth_m
         if right_rgb is None:
             raise ValueError("DenseSlam with a stereo extrinsic needs the right image")
         t0 = time.perf_counter()
-        target, weight, inv_depth = stereo_measurement(self.flow, rgb, right_rgb, self.K, self.grid,
-                                                       self.T_right_left, self.config.depth)
-        self.timings["flow"] += time.perf_counter() - t0
+        st = stereo_keyframe(rgb, right_rgb, self.K, self.grid, self.T_right_left, self.config.depth)
+        self.timings["stereo"] += time.perf_counter() - t0
         zero = np.zeros((self.grid.h, self.grid.w))
-        return DepthPrior(zero, zero), (target, weight), inv_depth
+        return DepthPrior(zero, zero), (st.target_uv, st.weight), st.inv_depth, st.depth_m
 
     def _lost(self, frame_index, reason, detail) -> TrackingEvent:
         event = TrackingEvent(frame_index, reason, detail)
@@ -350,7 +350,7 @@ class DenseSlam:
         cfg = self.config
         last = len(self.kfs) - 1
         src = self.kfs[last]
-        prior, stereo, init = self._measurements(rgb, depth_m, right_rgb)
+        prior, stereo, init, depth_m = self._measurements(rgb, depth_m, right_rgb)
         # motion-only BA on the tracking flow: the new pose, the last keyframe's depth fixed
         pooled = pool_flow(track_flow, track_conf, self.grid)
         weight = pooled.weight * texture_weight(src.gray, self.grid)
@@ -601,7 +601,7 @@ class DenseSlam:
         return SlamResult(tuple(out), tuple(self.events), self._n_frames, dict(self.timings))
 
     def _output_depth(self, kf: _Keyframe) -> np.ndarray:
-        """Full-resolution metric depth: the sensor reading where it agrees with the BA depth, else
+        """Full-resolution metric depth: the sensor (or stereo) depth where it agrees with the BA depth, else
         the BA depth upsampled, except across depth edges (where cells disagree) and where the BA
         depth is unsupported (no prior and no flow)."""
         H, W = kf.gray.shape

@@ -216,6 +216,23 @@ def stereo_sequence(tmp_path_factory):
     return read_sequence(out)
 
 
+def object_depth_error(sequence, result):
+    """(median absolute error (m), mean coverage) of the keyframes' output depth on object pixels."""
+    errors, coverage = [], []
+    for k in result.keyframes:
+        f = sequence.frame(k.frame_index)
+        obj = (f.mask != 255) & (f.depth_gt_m > 0)
+        ok = obj & (k.depth_m > 0)
+        errors.append(np.abs(k.depth_m[ok] - f.depth_gt_m[ok]))
+        coverage.append(ok.sum() / obj.sum())
+    return float(np.median(np.concatenate(errors))), float(np.mean(coverage))
+
+
+STEREO_MIN_OBJECT_COVERAGE = 0.5
+"""Stereo depth leaves unmatched object pixels invalid (specular spots, unpinned faces): 0.72-0.77
+of them get depth on the 300-frame sequences."""
+
+
 def metric_errors(name, sequence, result):
     """(SE(3) metrics, Sim(3) metrics, map scale ratio) of a SLAM result, printed."""
     idx = [k.frame_index for k in result.keyframes]
@@ -233,9 +250,12 @@ def test_slam_with_stereo_factor_is_metric_from_the_fixed_baseline_alone(stereo_
     result = run_slam(stereo_sequence, scale="stereo")
     kfs = result.keyframes
     se3, sim3, ratio = metric_errors("stereo", stereo_sequence, result)
+    depth_err, coverage = object_depth_error(stereo_sequence, result)
+    print(f"stereo object depth: median error {1000 * depth_err:.2f} mm, coverage {coverage:.2f}")
     assert len(kfs) >= 4 and not result.events
     assert se3.ate_rmse_m < STEREO_ATE_M
     assert abs(ratio - 1) < MAP_SCALE_REL
+    assert depth_err < DEPTH_M and coverage > STEREO_MIN_OBJECT_COVERAGE
 
 
 @pytest.mark.heavy
@@ -257,10 +277,14 @@ def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajector
     est = np.stack([k.T_world_cam for k in result.keyframes])
     se3 = trajectory_metrics(seq.T_world_cam[idx], est, "se3")
     sim3 = trajectory_metrics(seq.T_world_cam[idx], est, "sim3")
+    depth_err, coverage = object_depth_error(seq, result)
     print(f"{scale}, {trajectory}: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, "
-          f"scale error {100 * abs(sim3.scale - 1):.3f} %, events {len(result.events)}")
+          f"scale error {100 * abs(sim3.scale - 1):.3f} %, object depth {1000 * depth_err:.2f} mm "
+          f"(coverage {coverage:.2f}), events {len(result.events)}")
     assert se3.ate_rmse_m < {"depth": ATE_M, "stereo": STEREO_ATE_M, "imu": IMU_ATE_M}[scale]
     assert abs(sim3.scale - 1) < SCALE_REL
+    if scale != "imu":  # issue 6 is open here: monocular object depth is 8-16 mm (textureless faces)
+        assert depth_err < DEPTH_M
 
 
 IMU_ATE_M = 0.03
