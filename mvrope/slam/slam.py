@@ -38,6 +38,7 @@ from mvrope.slam.imu_preintegration import ImuNoise, preintegrate
 from mvrope.slam.scale_depth import DepthPrior, DepthPriorConfig, depth_prior
 from mvrope.slam.scale_imu import GyroTerms, ImuTerms
 from mvrope.slam.scale_stereo import stereo_keyframe
+from mvrope.slam.two_view_depth import TwoViewGeometryError, choose_partners, fuse_two_view_depths, two_view_depth
 from mvrope.types import ImuSamples, Intrinsics
 
 logger = logging.getLogger(__name__)
@@ -104,8 +105,10 @@ class SlamConfig:
     where the BA moved their prediction by more than this (median, full-resolution px; DIS
     errs by ~0.2 px): 0.5 skips 10-12 of ~30 second passes on the 120-frame orbit and
     hand-held with ATE unchanged (1.22 / 1.41 mm against 1.28 / 1.41 mm re-measuring always);
-    covariance_inflation : factor on the output pose covariances (None: COVARIANCE_INFLATION
-    of the scale factor); use_schur :
+    two_view_depth : with the IMU (monocular colour), each keyframe's output depth is the
+    two-view stereo depth from its best partner keyframes, checked against the BA depth like a
+    sensor's, instead of the BA depth alone; covariance_inflation : factor on the output pose
+    covariances (None: COVARIANCE_INFLATION of the scale factor); use_schur :
     False solves the full BA system instead (the benchmark's baseline)."""
 
     motion: MotionFilterConfig = field(default_factory=MotionFilterConfig)
@@ -124,6 +127,7 @@ class SlamConfig:
     use_schur: bool = True
     remeasure_px: float = 0.5
     covariance_inflation: float | None = None
+    two_view_depth: bool = True
     imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
 
 
@@ -564,6 +568,27 @@ class DenseSlam:
         """(frame index, T_world_cam (4, 4)) of every keyframe so far, as the local BA left them."""
         return [(kf.frame_index, np.linalg.inv(kf.T_cam_world)) for kf in self.kfs]
 
+    def _two_view_depth(self, k: int) -> np.ndarray | None:
+        """Full-resolution metric depth of monocular keyframe k from the keyframes on either side
+        that make the best stereo pairs with it (:mod:`mvrope.slam.two_view_depth`), fused; None
+        where no pair qualifies (the output is then the BA depth alone)."""
+        kf = self.kfs[k]
+        T_world_cam = [np.linalg.inv(other.T_cam_world) for other in self.kfs]
+        others = [j for j in range(len(self.kfs)) if j != k]
+        median_depth = float(np.median(1.0 / np.maximum(kf.inv_depth, 1e-6)))
+        depths = []
+        for pick in choose_partners(T_world_cam[k], [T_world_cam[j] for j in others], median_depth):
+            if pick is None:
+                continue
+            j = others[pick]
+            T_b_a = self.kfs[j].T_cam_world @ T_world_cam[k]
+            try:
+                depths.append(two_view_depth(kf.rgb, self.kfs[j].rgb, self.K, T_b_a))
+            except TwoViewGeometryError as exc:
+                logger.info("keyframe %d: no two-view depth with keyframe %d (%s)", kf.frame_index,
+                            self.kfs[j].frame_index, exc)
+        return fuse_two_view_depths(depths) if depths else None
+
     def _covariance_inflation(self) -> float:
         if self.config.covariance_inflation is not None:
             return self.config.covariance_inflation
@@ -589,6 +614,11 @@ class DenseSlam:
             self._store(members, result.problem, result.extra)
             covariance = result.pose_covariance  # free poses 1..n-1, (v, w) of T_cam_world
         self.timings["final_ba"] += time.perf_counter() - t0
+        if self.imu is not None and self.config.two_view_depth:
+            t0 = time.perf_counter()
+            for k, kf in enumerate(self.kfs):
+                kf.depth_m = self._two_view_depth(k)
+            self.timings["stereo"] += time.perf_counter() - t0
         out = []
         for k, kf in enumerate(self.kfs):
             T_world_cam = np.linalg.inv(kf.T_cam_world)

@@ -283,8 +283,7 @@ def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajector
           f"(coverage {coverage:.2f}), events {len(result.events)}")
     assert se3.ate_rmse_m < {"depth": ATE_M, "stereo": STEREO_ATE_M, "imu": IMU_ATE_M}[scale]
     assert abs(sim3.scale - 1) < SCALE_REL
-    if scale != "imu":  # issue 6 is open here: monocular object depth is 8-16 mm (textureless faces)
-        assert depth_err < DEPTH_M
+    assert depth_err < DEPTH_M
 
 
 IMU_ATE_M = 0.03
@@ -315,6 +314,12 @@ def test_slam_with_imu_factor_is_metric_from_monocular_colour_and_the_imu(imu_se
     result = run_slam(imu_sequence, scale="imu")
     kfs = result.keyframes
     se3, sim3, ratio = metric_errors("imu", imu_sequence, result)
+    depth_err, coverage = object_depth_error(imu_sequence, result)
+    # not checked against the 1 cm target here: the 3 % scale error of this short arc alone moves
+    # objects 0.7 m away by 2 cm (the 300-frame heavy test checks it)
+    print(f"imu object depth (two-view keyframe stereo): median error {1000 * depth_err:.2f} mm, "
+          f"coverage {coverage:.2f}")
+    assert coverage > STEREO_MIN_OBJECT_COVERAGE
     assert len(kfs) >= 10 and not result.events
     assert np.allclose(kfs[0].T_world_cam, np.eye(4))
     assert se3.ate_rmse_m < IMU_ATE_M
