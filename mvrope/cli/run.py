@@ -31,7 +31,8 @@ def register(sub) -> None:
                         "imu (imu.csv with monocular colour)")
     p.add_argument("--masks", default="gt", metavar="gt|DIR",
                    help="instance masks: gt (the sequence's) or a folder of NNNN_mask.png + NNNN_meta.txt")
-    p.add_argument("--keyframe-every", type=int, default=5, metavar="N", help="every N-th frame is a keyframe (5)")
+    p.add_argument("--keyframe-every", type=int, default=5, metavar="N", help="with --oracle poses, every N-th frame is a keyframe (5); "
+                        "the SLAM picks its own keyframes by flow magnitude")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (0)")
     p.add_argument("--loss", choices=("l2", "huber", "gnc"), default="gnc",
                    help="pose-graph loss: l2, huber, gnc (robust to many outliers; default)")
