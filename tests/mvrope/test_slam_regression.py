@@ -37,11 +37,23 @@ SWEEP_DEG = 120.0 * FRAMES / 300
 """The small preset's 120 deg orbit at the issue's 300-frame rate (0.4 deg per frame)."""
 
 
-def small_scene(frames=FRAMES, sweep=SWEEP_DEG, seed=0):
+SENSORS = {"depth": {"depth": "structure"}, "stereo": {"depth": "ideal", "stereo": True},
+           "imu": {"depth": "ideal", "imu": "euroc"}}
+"""The sensors each scale factor reads: structure-like depth, a 12 cm stereo pair, an EuRoC IMU."""
+
+
+def small_scene(frames=FRAMES, sweep=SWEEP_DEG, seed=0, trajectory="orbit", scale="depth"):
+    """The small preset at 320x240; sweep (deg) for the orbit, None keeps the preset's; the
+    hand-held path keeps its own radius, height and sweep."""
     d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
     d["frames"], d["seed"] = frames, seed
-    d["camera"].update(width=320, height=240, sweep_deg=sweep)
-    d["sensors"] = {"depth": "structure"}
+    d["camera"].update(width=320, height=240, trajectory=trajectory)
+    if sweep is not None:
+        d["camera"]["sweep_deg"] = sweep
+    if trajectory != "orbit":
+        for key in ("radius_m", "height_m", "sweep_deg"):
+            d["camera"].pop(key)
+    d["sensors"] = SENSORS[scale]
     return scene_config_from_dict(d)
 
 
@@ -211,8 +223,7 @@ def map_scale_ratio(sequence, result):
 @pytest.fixture(scope="module")
 def stereo_sequence(tmp_path_factory):
     out = tmp_path_factory.mktemp("slamstereo") / "seq"
-    config = small_scene()
-    generate_sequence(config.replace(sensors=dataclasses.replace(config.sensors, depth="ideal", stereo=True)), out)
+    generate_sequence(small_scene(scale="stereo"), out)
     return read_sequence(out)
 
 
@@ -262,15 +273,7 @@ def test_slam_with_stereo_factor_is_metric_from_the_fixed_baseline_alone(stereo_
 @pytest.mark.parametrize("trajectory", ["orbit", "handheld"])
 @pytest.mark.parametrize("scale", ["depth", "stereo", "imu"])
 def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajectory, scale):
-    d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
-    d["frames"] = 300
-    d["camera"].update(width=320, height=240, trajectory=trajectory)
-    if trajectory != "orbit":
-        for key in ("radius_m", "height_m", "sweep_deg"):
-            d["camera"].pop(key)
-    d["sensors"] = {"depth": {"depth": "structure"}, "stereo": {"depth": "ideal", "stereo": True},
-                    "imu": {"depth": "ideal", "imu": "euroc"}}[scale]
-    generate_sequence(scene_config_from_dict(d), tmp_path / "seq")
+    generate_sequence(small_scene(frames=300, sweep=None, trajectory=trajectory, scale=scale), tmp_path / "seq")
     seq = read_sequence(tmp_path / "seq")
     result = run_slam(seq, scale=scale)
     idx = [k.frame_index for k in result.keyframes]
@@ -300,8 +303,7 @@ body frame, like an accelerometer bias): map and trajectory scale measured 3.1 %
 @pytest.fixture(scope="module")
 def imu_sequence_path(tmp_path_factory):
     out = tmp_path_factory.mktemp("slamimu") / "seq"
-    config = small_scene(frames=IMU_FRAMES, sweep=120.0 * IMU_FRAMES / 300)
-    generate_sequence(config.replace(sensors=dataclasses.replace(config.sensors, depth="ideal", imu="euroc")), out)
+    generate_sequence(small_scene(frames=IMU_FRAMES, sweep=120.0 * IMU_FRAMES / 300, scale="imu"), out)
     return out
 
 
