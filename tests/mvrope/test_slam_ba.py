@@ -40,9 +40,7 @@ def scene_problem(rng, n=4, perturb=0.01, prior=True):
     z0 = 0.8 + 0.2 * uv[:, 1] / g.h + 0.05 * np.sin(uv[:, 0] / 4)
     d_true = np.zeros((n, g.n))
     d_true[0] = 1 / z0
-    P_world = g.rays() * z0[:, None]
-    for k in range(1, n):  # each camera's own depth of the same surface (approximately: recompute per view)
-        Tk = T_true[k]
+    for k in range(1, n):  # each camera's own depth: a nearby surface of the same shape
         d_true[k] = 1 / (0.8 + 0.2 * uv[:, 1] / g.h + 0.05 * np.sin(uv[:, 0] / 4) + 0.002 * k)
     ii, jj = zip(*[(a, b) for a in range(n) for b in range(n) if a != b])
     ii, jj = np.array(ii), np.array(jj)

@@ -16,7 +16,7 @@ from mvrope.io.tum import read_tum
 from mvrope.pipeline import RunConfig, StageUnavailableError, check_stages_available
 from mvrope.slam.grid import Grid
 from mvrope.slam.scale_depth import depth_prior
-from mvrope.slam.slam import LOST_MATCHES, LOST_TEXTURE, ImuInitializationError, run_slam
+from mvrope.slam.slam import LOST_TEXTURE, ImuInitializationError, run_slam
 from mvrope.types import ImuSamples
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
