@@ -12,6 +12,9 @@ Import ``pyrender`` through :func:`import_pyrender`, never directly, so that:
   gets its anti-aliasing from the camera model (a lens blur) instead.
 - the lit passes use our own cheaper fragment shader (``shaders/lit_fast.frag``), and
   :func:`freeze_lights` compiles a scene's light counts into it.
+- lights are bound in a fixed order (``_order_lights``): pyrender iterates a set of light nodes,
+  whose order follows the nodes' memory addresses, and the shader sums the lights in that order,
+  so two renderers of one scene in one process gave colours one grey level apart on a few pixels.
 """
 
 from __future__ import annotations
@@ -76,6 +79,21 @@ def _share_egl_display() -> None:
     EGLPlatform.delete_context = delete_last_terminates
 
 
+def _light_order_key(node):
+    """Kind, then name, then pose: the same for the same scene whatever the nodes' addresses."""
+    return (type(node.light).__name__, node.name or "", tuple(np.round(np.asarray(node.matrix).ravel(), 12)))
+
+
+def _order_lights(pyrender) -> None:
+    """Scene.light_nodes as a list in a fixed order (see the module docstring); pyrender only
+    iterates it and takes its length."""
+    def light_nodes(scene):
+        return sorted(scene.point_light_nodes | scene.spot_light_nodes | scene.directional_light_nodes,
+                      key=_light_order_key)
+
+    pyrender.Scene.light_nodes = property(light_nodes)
+
+
 def import_pyrender():
     """Return the patched ``pyrender`` module (imported once)."""
     global _pyrender
@@ -100,6 +118,7 @@ def import_pyrender():
 
     pyrender_renderer.glRenderbufferStorageMultisample = single_sample_storage
     _use_fast_lit_shader()
+    _order_lights(pyrender)
     if os.environ.get("PYOPENGL_PLATFORM") == "egl":
         _share_egl_display()
     _pyrender = pyrender

@@ -172,3 +172,19 @@ def test_closing_one_renderer_leaves_another_working():
         assert np.isclose(depth[INTR.height // 2, INTR.width // 2], 0.9, atol=0.01)
     finally:
         first.delete()
+
+
+def test_lights_are_bound_in_the_same_order_whatever_order_the_scene_holds_them():
+    # pyrender sums the lights in the order Scene.light_nodes gives; a set's order follows memory
+    # addresses, which made two renderers of one scene differ by a grey level on a few pixels.
+    pyrender = import_pyrender()
+    poses = [make_transform(rotation_about_axis([1, 0, 0], a), [x, 0.2, 1.0])
+             for a, x in ((0.3, -0.5), (-0.2, 0.4), (0.1, 0.0))]
+    kinds = [pyrender.PointLight, pyrender.PointLight, pyrender.DirectionalLight]
+    orders = []
+    for order in ((0, 1, 2), (2, 1, 0), (1, 2, 0)):
+        scene = pyrender.Scene()
+        for k in order:
+            scene.add(kinds[k](color=[1.0, 1.0, 1.0], intensity=2.0), pose=poses[k])
+        orders.append([(type(n.light).__name__, tuple(np.asarray(n.matrix)[:3, 3])) for n in scene.light_nodes])
+    assert orders[0] == orders[1] == orders[2] and len(orders[0]) == 3
