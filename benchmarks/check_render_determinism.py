@@ -2,9 +2,10 @@
 
 Settles the small preset twice, renders its trajectory with several SceneRenderer instances in a
 row, and prints every frame whose colour, depth or instance ids differ from the first renderer's.
-Two `mvrope generate` processes with one seed write identical files; inside one process a second
-renderer has been seen to differ in a few background pixels (frame 10 of this scene, every
-other renderer instance).
+Two `mvrope generate` processes with one seed write identical files. Inside one process, further
+renderers used to differ from the first by a grey level on a few table pixels (frame 10 of this
+scene, about half the instances): pyrender summed the lights in a set's address-dependent order,
+now fixed (sim.render.pyrender_compat binds them in a fixed order). Expected output: 0 differing.
 
     PYTHONPATH=. python benchmarks/check_render_determinism.py [--renderers 5] [--frames 40]
 """
