@@ -541,11 +541,9 @@ class DenseSlam:
     def _new_edge_prediction(self, active: list[int], free: set[int], new: int):
         """Where the current estimate puts the cells of the new keyframe's edges: (uv (E', M, 2)
         grid px, confident and valid (E', M))."""
-        problem = self._problem(active, free)
+        problem = self._problem(active, free, edges=[e for e in self.edges if new in e])
         uv, _, _, valid = reproject(problem, problem.T_cam_world, problem.inv_depth)
-        n = active.index(new)
-        sel = (problem.ii == n) | (problem.jj == n)
-        return uv[sel], valid[sel] & (problem.weight[sel] > CONFIDENT)
+        return uv, valid & (problem.weight > CONFIDENT)
 
     def _prediction_shift_px(self, active, free, new, measured_uv) -> float:
         """Median shift (full-resolution px) of the new edges' prediction since they were measured."""

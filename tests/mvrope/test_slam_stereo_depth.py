@@ -11,6 +11,7 @@ from mvrope.slam.scale_stereo import stereo_keyframe
 from mvrope.slam.stereo_depth import (SOURCE_MEASURED, SOURCE_NONE, SOURCE_SURFACE, StereoDepthConfig,
                                       cross_checked, disparity_range_px, semi_global_disparity, stereo_depth)
 from mvrope.types import Intrinsics
+from sinusoid_texture import sinusoid_texture
 
 H, W = 120, 168
 FX, FY, CX, CY = 150.0, 140.0, 81.3, 58.7
@@ -33,16 +34,8 @@ MIN_COVERAGE = 0.9
 
 
 def texture(x: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(..., 3) uint8 band-limited colour texture at real-valued coordinates (sums of sinusoids
-    with wavelengths of 6 to 30 px). It can be sampled exactly anywhere, which is how a shifted
-    view is made."""
-    out = np.full(x.shape + (3,), 128.0)
-    for c in range(3):
-        for _ in range(6):
-            k = 2 * np.pi / rng.uniform(6.0, 30.0)
-            angle, phase = rng.uniform(0, np.pi), rng.uniform(0, 2 * np.pi)
-            out[..., c] += 18.0 * np.sin(k * (np.cos(angle) * x + np.sin(angle) * y) + phase)
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    """Image texture at pixel coordinates: wavelengths of 6 to 30 px."""
+    return sinusoid_texture(x, y, rng, (6.0, 30.0))
 
 
 def pixel_grid():

@@ -14,6 +14,7 @@ from mvrope.slam.two_view_depth import (PartnerConfig, TwoViewDepthConfig, TwoVi
                                         rectification_maps, rectified_pixels, rectify_pair, two_view_depth)
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
+from sinusoid_texture import sinusoid_texture
 
 H, W = 150, 200
 FX, FY, CX, CY = 190.0, 180.0, 97.3, 77.1
@@ -75,15 +76,9 @@ def rays(u, v):
 
 
 def plane_texture(s: np.ndarray, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(..., 3) uint8 band-limited colour texture at plane coordinates (s, t) (m): sums of
-    sinusoids with wavelengths of 25 to 110 mm, 6 to 30 px at the plane's 0.7 m."""
-    out = np.full(s.shape + (3,), 128.0)
-    for c in range(3):
-        for _ in range(6):
-            k = 2 * np.pi / rng.uniform(0.025, 0.11)
-            angle, phase = rng.uniform(0, np.pi), rng.uniform(0, 2 * np.pi)
-            out[..., c] += 18.0 * np.sin(k * (np.cos(angle) * s + np.sin(angle) * t) + phase)
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    """Texture at plane coordinates (s, t) (m): wavelengths of 25 to 110 mm, 6 to 30 px at the
+    plane's 0.7 m."""
+    return sinusoid_texture(s, t, rng, (0.025, 0.11))
 
 
 # the plane n . X = PLANE_D in camera a's frame, tilted, spanned by E1, E2 from its foot point

@@ -158,21 +158,28 @@ def test_groundtruth_reprojects_static_points_consistently_across_frames(sequenc
         assert np.median(err) < 0.0005 and np.percentile(err, 90) < 0.0015, (i, np.median(err), np.percentile(err, 90))
 
 
-def test_exact_nocs_in_memory_is_within_one_step_and_unbiased(scene_file):
-    # Against the float depth of the renderer (before any PNG), the stored coord values differ
-    # from 255 * NOCS by at most one step (dither + rounding), with zero mean.
+def _rendered_object_pixels(scene_file, frame_index):
+    """(config, settled scene, T_world_cam, rendered frame, object pixels in canonical coordinates)
+    of one frame, rendered in memory (no PNG)."""
     config = load_scene_config(scene_file)
     settled = prepare_scene(config)
     with SceneRenderer(settled.scene, settled.physics.T_world_obj, settled.physics.T_world_distractor,
                        settled.intrinsics) as renderer:
-        T = settled.T_world_cam[2]
+        T = settled.T_world_cam[frame_index]
         frame = renderer.render(T)
-    coord, _, _ = frame_ground_truth(settled, frame, T, config.render.handle_min_pixels, np.random.default_rng(5))
     T_cam_world = invert_transform(T)
     objects = {o.inst_id: o for o in settled.scene.objects}
     pixels = object_pixels_canonical(frame.depth_m, frame.inst_ids, settled.intrinsics.K,
                                      {i: T_cam_world @ settled.physics.T_world_obj[i] for i in objects},
                                      {i: o.scale_m for i, o in objects.items()})
+    return config, settled, T, frame, pixels
+
+
+def test_exact_nocs_in_memory_is_within_one_step_and_unbiased(scene_file):
+    # Against the float depth of the renderer (before any PNG), the stored coord values differ
+    # from 255 * NOCS by at most one step (dither + rounding), with zero mean.
+    config, settled, T, frame, pixels = _rendered_object_pixels(scene_file, 2)
+    coord, _, _ = frame_ground_truth(settled, frame, T, config.render.handle_min_pixels, np.random.default_rng(5))
     exact = np.clip(pixels.canonical + 0.5, 0, 1) * 255
     exact[:, 2] = 255 - exact[:, 2]
     stored = coord[pixels.rows, pixels.cols].astype(np.float64)
@@ -183,17 +190,7 @@ def test_exact_nocs_in_memory_is_within_one_step_and_unbiased(scene_file):
 
 
 def test_object_pixels_come_in_one_block_per_instance_in_raster_order(scene_file):
-    config = load_scene_config(scene_file)
-    settled = prepare_scene(config)
-    with SceneRenderer(settled.scene, settled.physics.T_world_obj, settled.physics.T_world_distractor,
-                       settled.intrinsics) as renderer:
-        T = settled.T_world_cam[1]
-        frame = renderer.render(T)
-    T_cam_world = invert_transform(T)
-    objects = {o.inst_id: o for o in settled.scene.objects}
-    pixels = object_pixels_canonical(frame.depth_m, frame.inst_ids, settled.intrinsics.K,
-                                     {i: T_cam_world @ settled.physics.T_world_obj[i] for i in objects},
-                                     {i: o.scale_m for i, o in objects.items()})
+    _, _, _, frame, pixels = _rendered_object_pixels(scene_file, 1)
     assert pixels.visible_ids() == sorted(set(np.unique(frame.inst_ids).tolist()) - {255})
     end = 0
     for inst_id in pixels.visible_ids():
