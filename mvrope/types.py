@@ -108,6 +108,10 @@ class Frame:
     instances: tuple[FrameInstance, ...] = ()
 
 
+FRAME_PARTS = ("depth_m", "depth_gt_m", "mask", "nocs", "right_rgb", "T_world_cam", "instances")
+"""The Frame fields besides the colour image that a reader can be asked to read or skip."""
+
+
 @dataclass(frozen=True)
 class ImuSamples:
     """IMU readings in the IMU body frame (../shared/CONTRACT.md).
@@ -137,7 +141,8 @@ class Sequence:
 
     Every reader (the project's sequence folder, NOCS REAL275/CAMERA, TUM RGB-D, EuRoC) returns
     one. name : for messages; intrinsics : of the (left) colour camera; timestamps_s : (N,) s;
-    load_frame : index -> Frame; T_world_cam : (N, 4, 4) ground-truth poses or None;
+    load_frame : (index, parts=None) -> Frame, ``parts`` as in :meth:`frame`; T_world_cam :
+    (N, 4, 4) ground-truth poses or None;
     imu : IMU readings or None; T_cam_imu : (4, 4) IMU-to-camera extrinsic or None;
     T_left_right : (4, 4) right-to-left stereo extrinsic or None; meta : source-specific facts
     (sequence.json of the project's folders, sensor settings of real recordings).
@@ -146,7 +151,7 @@ class Sequence:
     name: str
     intrinsics: Intrinsics
     timestamps_s: np.ndarray
-    load_frame: object  # Callable[[int], Frame]
+    load_frame: object  # Callable[[int, frozenset[str] | None], Frame]
     T_world_cam: np.ndarray | None = None
     imu: ImuSamples | None = None
     T_cam_imu: np.ndarray | None = None
@@ -161,10 +166,18 @@ class Sequence:
     def __len__(self) -> int:
         return len(self.timestamps_s)
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int, parts: frozenset[str] | set[str] | None = None) -> Frame:
+        """Frame ``index``. parts : the optional Frame fields (FRAME_PARTS) to read, the others
+        stay None / empty (the SLAM reads colour and its scale cue, not the ground truth); None
+        reads all the recording has. The colour image is always read."""
         if not 0 <= index < len(self):
             raise IndexError(f"{self.name}: frame {index} out of range 0..{len(self) - 1}")
-        return self.load_frame(index)
+        if parts is None:
+            return self.load_frame(index)
+        unknown = set(parts) - set(FRAME_PARTS)
+        if unknown:
+            raise ValueError(f"{self.name}: unknown frame parts {sorted(unknown)}, expected some of {FRAME_PARTS}")
+        return self.load_frame(index, parts=frozenset(parts))
 
 
 @dataclass(frozen=True)

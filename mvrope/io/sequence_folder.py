@@ -21,7 +21,7 @@ from mvrope.io.atomic import AtomicDirectory
 from mvrope.io.nocs_coord import coord_png_to_nocs
 from mvrope.io.nocs_results import read_pickle_dict
 from mvrope.io.tum import TumTrajectory, read_tum, write_tum
-from mvrope.types import BACKGROUND_ID, Frame, FrameInstance, Intrinsics, Sequence
+from mvrope.types import BACKGROUND_ID, FRAME_PARTS, Frame, FrameInstance, Intrinsics, Sequence
 
 SCHEMA = "mvrope-sequence/1"
 DEPTH_SCALE = 1000.0
@@ -235,9 +235,11 @@ class SequenceFolder:
                         load_frame=self.frame, T_world_cam=self.T_world_cam, T_cam_imu=matrix("T_cam_imu"),
                         T_left_right=matrix("T_left_right"), meta=self.meta)
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int, parts: frozenset[str] | None = None) -> Frame:
+        """Frame ``index``; parts : the optional fields to read (mvrope.types.FRAME_PARTS), None = all."""
         if not 0 <= index < len(self):
             raise IndexError(f"frame {index} out of range 0..{len(self) - 1}")
+        want = set(FRAME_PARTS) if parts is None else set(parts)
         stem = self.path / frame_stem(index)
         I = self.intrinsics
         color = read_color_png(Path(f"{stem}_color.png"))
@@ -249,19 +251,21 @@ class SequenceFolder:
                                     ("depth_gt_m", "depth_gt", read_depth_png_m),
                                     ("mask", "mask", read_mask_png), ("right_rgb", "right", read_color_png)):
             path = Path(f"{stem}_{suffix}.png")
-            if path.is_file():
+            if (key in want or (key == "mask" and "nocs" in want)) and path.is_file():
                 optional[key] = reader(path)
                 if optional[key].shape[:2] != color.shape[:2]:
                     raise InputFileError(path, f"size {optional[key].shape[1]}x{optional[key].shape[0]} "
                                                f"does not match the colour image")
         coord_path = Path(f"{stem}_coord.png")
-        if coord_path.is_file() and "mask" in optional:
+        if "nocs" in want and coord_path.is_file() and "mask" in optional:
             coord = read_color_png(coord_path)
             optional["nocs"] = coord_png_to_nocs(coord, optional["mask"] != BACKGROUND_ID).astype(np.float32)
-        instances = self._instances(stem)
+        if "mask" not in want:
+            optional.pop("mask", None)
+        instances = self._instances(stem) if "instances" in want else ()
+        T = self.T_world_cam[index] if self.T_world_cam is not None and "T_world_cam" in want else None
         return Frame(index=index, timestamp_s=float(self.timestamps_s[index]), color_rgb=color,
-                     T_world_cam=None if self.T_world_cam is None else self.T_world_cam[index],
-                     instances=instances, **optional)
+                     T_world_cam=T, instances=instances, **optional)
 
     def _instances(self, stem: Path) -> tuple[FrameInstance, ...]:
         meta_path = Path(f"{stem}_meta.txt")

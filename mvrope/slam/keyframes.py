@@ -44,5 +44,6 @@ def motion_decision(flow_px: np.ndarray, confidence: np.ndarray, grid_factor: in
     fraction = float(matched.mean())
     if fraction < config.min_match_fraction:
         return MotionDecision(float("nan"), fraction, False, True)
-    mean = float(np.linalg.norm(flow_px[matched], axis=-1).mean()) / grid_factor
+    magnitude = np.sqrt(flow_px[..., 0] ** 2 + flow_px[..., 1] ** 2)  # (fancy-indexed norm: 10x slower)
+    mean = float(magnitude[matched].mean(dtype=np.float64)) / grid_factor
     return MotionDecision(mean, fraction, mean > config.thresh_grid_px, False)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import gtsam
@@ -693,19 +694,24 @@ def run_slam(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | 
                          imu_noise=ImuNoise.from_meta(sequence.meta))
     else:
         slam = DenseSlam(sequence.intrinsics, config, flow, sequence.T_left_right if scale == "stereo" else None)
-    indices = frames if frames is not None else range(len(sequence))
-    for n, index in enumerate(indices):
-        frame = sequence.frame(index)
-        if scale == "depth" and frame.depth_m is None:
-            raise InputFileError(sequence.name, f"frame {index} has no sensor depth (needed by --scale depth)")
-        if scale == "stereo" and frame.right_rgb is None:
-            raise InputFileError(sequence.name, f"frame {index} has no right image (needed by --scale stereo)")
-        if scale == "depth":
-            slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, frame.depth_m)
-        elif scale == "imu":
-            slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb)
-        else:
-            slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, right_rgb=frame.right_rgb)
-        if progress is not None:
-            progress(n + 1, len(indices))
+    indices = list(frames if frames is not None else range(len(sequence)))
+    parts = {"depth": {"depth_m"}, "stereo": {"right_rgb"}, "imu": set()}[scale]
+    # the next frame is read (PNG decoding releases the GIL) while this one is tracked
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="frame-reader") as reader:
+        pending = reader.submit(sequence.frame, indices[0], parts) if indices else None
+        for n, index in enumerate(indices):
+            frame = pending.result()
+            pending = reader.submit(sequence.frame, indices[n + 1], parts) if n + 1 < len(indices) else None
+            if scale == "depth" and frame.depth_m is None:
+                raise InputFileError(sequence.name, f"frame {index} has no sensor depth (needed by --scale depth)")
+            if scale == "stereo" and frame.right_rgb is None:
+                raise InputFileError(sequence.name, f"frame {index} has no right image (needed by --scale stereo)")
+            if scale == "depth":
+                slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, frame.depth_m)
+            elif scale == "imu":
+                slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb)
+            else:
+                slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, right_rgb=frame.right_rgb)
+            if progress is not None:
+                progress(n + 1, len(indices))
     return slam.finish()

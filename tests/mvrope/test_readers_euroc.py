@@ -177,6 +177,8 @@ def test_grey_images_are_replicated_and_right_images_matched_by_stamp(euroc):
             assert f.right_rgb is None
         else:
             assert np.array_equal(f.right_rgb[..., 1], 255 - images[k])
+        left_only = seq.frame(k, set())  # what the SLAM reads with the IMU: colour alone
+        assert left_only.right_rgb is None and np.array_equal(left_only.color_rgb, f.color_rgb)
     assert read_euroc(root / "mav0", stereo=False).T_left_right is None  # mav0 itself opens too
 
 

@@ -118,6 +118,14 @@ def test_real_scene_has_release_intrinsics_mm_depth_and_numbered_timestamps(real
         assert np.all(np.isnan(f.nocs[f.mask == 255])) and not np.any(np.isnan(f.nocs[f.mask != 255]))
 
 
+def test_a_frame_read_for_some_parts_equals_the_full_read_there_and_skips_the_rest(real_scene):
+    seq = read_nocs_scene(real_scene.folder)
+    full, depth_only, mask_only = seq.frame(1), seq.frame(1, {"depth_m"}), seq.frame(1, {"mask"})
+    assert np.array_equal(depth_only.depth_m, full.depth_m) and np.array_equal(depth_only.color_rgb, full.color_rgb)
+    assert depth_only.mask is None and depth_only.nocs is None and depth_only.instances == ()
+    assert np.array_equal(mask_only.mask, full.mask) and mask_only.nocs is None and mask_only.depth_m is None
+
+
 def test_ground_truth_pose_maps_the_nocs_map_onto_the_backprojected_depth(real_scene, tmp_path):
     gt_dir = tmp_path / "gts" / "real_test"
     write_real_gts(real_scene, gt_dir)

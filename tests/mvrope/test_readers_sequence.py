@@ -70,3 +70,17 @@ def test_unknown_folders_kinds_and_options_are_errors(tmp_path):
     write_project_folder(tmp_path / "seq", np.random.default_rng(1))
     with pytest.raises(ConfigError, match="unknown option.*undistort"):
         read_sequence(tmp_path / "seq", undistort=True)
+
+
+def test_a_frame_read_for_some_parts_equals_the_full_read_there_and_skips_the_rest(tmp_path):
+    write_project_folder(tmp_path / "seq", np.random.default_rng(1))
+    seq = read_sequence(tmp_path / "seq")
+    full, some = seq.frame(1), seq.frame(1, {"depth_m"})
+    assert np.array_equal(some.color_rgb, full.color_rgb) and np.array_equal(some.depth_m, full.depth_m)
+    assert full.depth_gt_m is not None and full.mask is not None and full.nocs is not None
+    assert some.depth_gt_m is None and some.mask is None and some.nocs is None and some.T_world_cam is None
+    nocs_only = seq.frame(1, {"nocs"})  # the NOCS map is decoded with the mask, which stays unreturned
+    assert np.array_equal(nocs_only.nocs, full.nocs, equal_nan=True) and nocs_only.mask is None
+    assert np.array_equal(seq.frame(1, {"T_world_cam"}).T_world_cam, full.T_world_cam)
+    with pytest.raises(ValueError, match="unknown frame parts \\['colour'\\]"):
+        seq.frame(1, {"colour"})

@@ -90,6 +90,7 @@ def test_frames_are_the_one_to_one_colour_depth_pairs_at_colour_time(tum):
         assert np.array_equal(f.color_rgb, colors[k])
         assert np.allclose(f.depth_m, depths[k], rtol=FLOAT32_TOL, atol=0)  # 5000 units per metre
         assert f.depth_m[0, 0] == 0.0
+        assert seq.frame(index, set()).depth_m is None  # colour alone when only that is asked for
 
 
 def test_ground_truth_is_interpolated_at_colour_time_and_held_within_20ms_of_the_end(tum):

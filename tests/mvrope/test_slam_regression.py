@@ -157,8 +157,8 @@ class _Tampered:
     def __init__(self, sequence, blank, jump):
         self.sequence, self.blank, self.jump = sequence, blank, jump
 
-    def load(self, index):
-        f = self.sequence.frame(index)
+    def load(self, index, parts=None):
+        f = self.sequence.frame(index, parts)
         if index in self.blank:
             return dataclasses.replace(f, color_rgb=np.full_like(f.color_rgb, 128))
         if index in self.jump:

@@ -299,15 +299,17 @@ class EurocSequence:
             rgb = cv2.remap(rgb, maps[0], maps[1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         return rgb
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int, parts: frozenset[str] | None = None) -> Frame:
+        """Frame ``index``; parts : the optional fields to read (mvrope.types.FRAME_PARTS), None = all."""
         if not 0 <= index < len(self):
             raise IndexError(f"frame {index} out of range 0..{len(self) - 1}")
         color = self._load(self.left_paths[index], self.intrinsics, self._left_maps)
         right = None
-        if self.right_paths[index] is not None:
+        if self.right_paths[index] is not None and (parts is None or "right_rgb" in parts):
             right = self._load(self.right_paths[index], self._right_intrinsics, self._right_maps)
         T = None
-        if self.T_world_cam is not None and self.meta["T_world_cam_valid"][index]:
+        if (self.T_world_cam is not None and self.meta["T_world_cam_valid"][index]
+                and (parts is None or "T_world_cam" in parts)):
             T = self.T_world_cam[index].copy()
         return Frame(index=index, timestamp_s=float(self.timestamps_s[index]), color_rgb=color,
                      right_rgb=right, T_world_cam=T)

@@ -47,7 +47,7 @@ from mvrope.errors import ConfigError, InputFileError
 from mvrope.io.nocs_coord import coord_png_to_nocs
 from mvrope.io.nocs_results import read_pickle_dict
 from mvrope.io.readers._images import check_size, read_image, read_rgb8, to_rgb8
-from mvrope.types import BACKGROUND_ID, CATEGORIES, Frame, FrameInstance, Intrinsics, Sequence
+from mvrope.types import BACKGROUND_ID, CATEGORIES, FRAME_PARTS, Frame, FrameInstance, Intrinsics, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -269,21 +269,22 @@ class NocsScene:
         check_size(mm, self.intrinsics.width, self.intrinsics.height, path, "the colour image's")
         return mm.astype(np.float32) / np.float32(DEPTH_SCALE)
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int, parts: frozenset[str] | None = None) -> Frame:
+        """Frame ``index``; parts : the optional fields to read (mvrope.types.FRAME_PARTS), None = all."""
         if not 0 <= index < len(self):
             raise IndexError(f"frame {index} out of range 0..{len(self) - 1}")
+        want = set(FRAME_PARTS) if parts is None else set(parts)
         prefix = self._prefix(index)
         I = self.intrinsics
         color_path = prefix + "_color.png"
         color = read_rgb8(color_path)
         check_size(color, I.width, I.height, color_path, "the intrinsics'")
-        depth_m = self._read_depth_m(prefix)
+        depth_m = self._read_depth_m(prefix) if "depth_m" in want else None
+        if not want & {"mask", "nocs", "instances"}:
+            return Frame(index=index, timestamp_s=float(self.timestamps_s[index]), color_rgb=color, depth_m=depth_m)
         mask_path = prefix + "_mask.png"
         mask = read_nocs_mask(mask_path)
         check_size(mask, I.width, I.height, mask_path, "the colour image's")
-        coord_path = prefix + "_coord.png"
-        coord = to_rgb8(read_image(coord_path), coord_path)
-        check_size(coord, I.width, I.height, coord_path, "the colour image's")
         meta_path = Path(prefix + "_meta.txt")
         rows = read_nocs_meta(meta_path)
 
@@ -291,10 +292,15 @@ class NocsScene:
         foreground = sorted((r for r in rows if r.class_id > 0 and r.inst_id in present), key=lambda r: r.inst_id)
         fg_ids = np.array([r.inst_id for r in foreground], dtype=np.uint8)
         mask = np.where(np.isin(mask, fg_ids), mask, np.uint8(BACKGROUND_ID)).astype(np.uint8)
-        nocs = coord_png_to_nocs(coord, mask != BACKGROUND_ID).astype(np.float32)
-        instances = self._instances(self.stems[index], foreground)
+        nocs = None
+        if "nocs" in want:
+            coord_path = prefix + "_coord.png"
+            coord = to_rgb8(read_image(coord_path), coord_path)
+            check_size(coord, I.width, I.height, coord_path, "the colour image's")
+            nocs = coord_png_to_nocs(coord, mask != BACKGROUND_ID).astype(np.float32)
+        instances = self._instances(self.stems[index], foreground) if "instances" in want else ()
         return Frame(index=index, timestamp_s=float(self.timestamps_s[index]), color_rgb=color, depth_m=depth_m,
-                     mask=mask, nocs=nocs, instances=instances)
+                     mask=mask if "mask" in want else None, nocs=nocs, instances=instances)
 
     def _instances(self, stem: str, foreground: list[NocsMetaRow]) -> tuple[FrameInstance, ...]:
         n = len(foreground)

@@ -200,19 +200,24 @@ class TumRgbdSequence:
     def __len__(self) -> int:
         return len(self.timestamps_s)
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int, parts: frozenset[str] | None = None) -> Frame:
+        """Frame ``index``; parts : the optional fields to read (mvrope.types.FRAME_PARTS), None = all."""
         if not 0 <= index < len(self):
             raise IndexError(f"frame {index} out of range 0..{len(self) - 1}")
         I = self.intrinsics
         color = read_rgb8(self.rgb_paths[index])
         check_size(color, I.width, I.height, self.rgb_paths[index], "the intrinsics'")
-        depth = read_depth_u16(self.depth_paths[index])
-        check_size(depth, I.width, I.height, self.depth_paths[index], "the colour image's")
+        depth_m = None
+        if parts is None or "depth_m" in parts:
+            depth = read_depth_u16(self.depth_paths[index])
+            check_size(depth, I.width, I.height, self.depth_paths[index], "the colour image's")
+            depth_m = depth.astype(np.float32) / np.float32(self.depth_factor)
         T = None
-        if self.T_world_cam is not None and self.meta["T_world_cam_valid"][index]:
+        if (self.T_world_cam is not None and self.meta["T_world_cam_valid"][index]
+                and (parts is None or "T_world_cam" in parts)):
             T = self.T_world_cam[index].copy()
         return Frame(index=index, timestamp_s=float(self.timestamps_s[index]), color_rgb=color,
-                     depth_m=(depth.astype(np.float32) / np.float32(self.depth_factor)), T_world_cam=T)
+                     depth_m=depth_m, T_world_cam=T)
 
     def to_sequence(self) -> Sequence:
         return Sequence(name=str(self.path), intrinsics=self.intrinsics, timestamps_s=self.timestamps_s,
