@@ -47,6 +47,8 @@ logger = logging.getLogger(__name__)
 LOST_TEXTURE = "textureless"
 LOST_MATCHES = "no-matches"
 LOST_BA = "ba-rejected"
+TWO_VIEW_THREADS = 2
+"""Threads for the monocular keyframes' two-view depth in finish (the project's 2-core target)."""
 MIN_CONFIDENT_FRACTION = 0.05
 """A new keyframe's edges need confident flow on at least 5 % of their cells to be judged at all."""
 
@@ -615,8 +617,11 @@ class DenseSlam:
         self.timings["final_ba"] += time.perf_counter() - t0
         if self.imu is not None and self.config.two_view_depth:
             t0 = time.perf_counter()
-            for k, kf in enumerate(self.kfs):
-                kf.depth_m = self._two_view_depth(k)
+            # independent per keyframe; SGBM and the big numpy steps release the GIL: two threads
+            with ThreadPoolExecutor(max_workers=TWO_VIEW_THREADS, thread_name_prefix="two-view") as pool:
+                depths = list(pool.map(self._two_view_depth, range(len(self.kfs))))
+            for kf, depth_m in zip(self.kfs, depths):
+                kf.depth_m = depth_m
             self.timings["stereo"] += time.perf_counter() - t0
         out = []
         for k, kf in enumerate(self.kfs):
