@@ -7,6 +7,8 @@ EuRoC-noise IMU), then prints per sequence:
     flow from depth_gt and the ground-truth poses, for adjacent frames and for keyframe pairs
     measured around the prediction (what the SLAM does);
   * ATE RMSE after SE(3) alignment, scale error (Sim(3) scale), median object depth error;
+  * with the IMU, the Cramer-Rao bound of the scale on the SLAM's keyframes (exact visual shape,
+    and with white visual noise) and the IMU-only efficient estimate's error from the true poses;
   * throughput in keyframes/s and frames/s, next to the baseline: the same SLAM whose BA solves
     the full system without the Schur complement (--no-baseline to skip it);
   * Open3D on the same colour, sensor depth and intrinsics, when open3d is importable: its RGB-D
@@ -36,6 +38,8 @@ from mvrope.eval.trajectory_metrics import trajectory_metrics
 from mvrope.io.readers import read_sequence
 from mvrope.slam.flow import DisFlowEstimator, endpoint_errors, flow_from_depth, induced_flow
 from mvrope.slam.grid import Grid
+from mvrope.slam.imu_preintegration import ImuNoise
+from mvrope.slam.imu_scale_bound import bound_from_system, imu_scale_bound, linearised_scale_step, scale_system
 from mvrope.slam.scale_depth import depth_prior
 from mvrope.slam.slam import SlamConfig, run_slam
 from sim.config import PRESET_DIR, scene_config_from_dict
@@ -105,6 +109,24 @@ def slam_report(seq, name: str, config: SlamConfig, scale: str = "depth"):
           f"{len(kfs) / wall:.2f} keyframes/s, {len(seq) / wall:.1f} frames/s ({wall:.1f} s; {tm}); "
           f"tracking events {len(result.events)}")
     return idx, wall
+
+
+IMU_BOUND_VISUAL_SIGMA_M = 0.0015
+"""Visual position noise (m, white, per keyframe) of the second bound: about the SLAM's ATE."""
+
+
+def imu_bound_report(seq, kf_frames):
+    """What the IMU can tell about the scale on these keyframes (mvrope.slam.imu_scale_bound):
+    the Cramer-Rao bound with the visual shape exact and with white visual noise, and the error
+    of the efficient IMU-only estimate from the true poses with this sequence's IMU readings."""
+    idx = np.asarray(kf_frames)
+    args = (seq.timestamps_s[idx], seq.T_world_cam[idx], seq.T_cam_imu, seq.imu, ImuNoise.from_meta(seq.meta))
+    exact = scale_system(*args)
+    noisy = imu_scale_bound(*args, visual_sigma_m=IMU_BOUND_VISUAL_SIGMA_M)
+    print(f"  IMU scale Cramer-Rao bound on these keyframes: {100 * bound_from_system(exact).sigma_rel:.2f} % "
+          f"(1 sigma, exact visual shape), {100 * noisy.sigma_rel:.2f} % (white visual noise "
+          f"{1000 * IMU_BOUND_VISUAL_SIGMA_M:.1f} mm); IMU-only estimate from the true poses errs by "
+          f"{100 * abs(linearised_scale_step(exact).scale_rel_error):.2f} %")
 
 
 # Open3D's RGB-D odometry (Steinbruecker et al. 2011 photometric term + Park et al. 2017 hybrid
@@ -253,7 +275,8 @@ def main():
             if "imu" in args.scales:
                 seq = make_sequence(Path(tmp) / f"{traj}-imu", args.frames, traj, args.seed, "imu")
                 print(f"{traj}, {args.frames} frames, monocular colour + IMU (EuRoC ADIS16448 noise, 200 Hz):")
-                slam_report(seq, "SLAM, IMU factor", SlamConfig(), "imu")
+                kf_frames, _ = slam_report(seq, "SLAM, IMU factor", SlamConfig(), "imu")
+                imu_bound_report(seq, kf_frames)
 
 
 if __name__ == "__main__":
