@@ -82,7 +82,16 @@ class ImuSlamConfig:
     and 0.82 / 0.50 / 2.31 / 0.20 % without; init_accel_bias_sigma : m/s^2, its
     accelerometer-bias prior at the alignment: over those few seconds bias and scale are hard
     to tell apart, so the bias is held near zero as in VINS-Mono's linear alignment and
-    ORB-SLAM3's first inertial-only step; later refinements use the noise model's prior."""
+    ORB-SLAM3's first inertial-only step; later refinements use the noise model's prior;
+    max_keyframe_interval_s : the motion filter's max_interval_s with the IMU (where
+    SlamConfig.motion leaves it None; ORB-SLAM3 bounds the keyframe interval with an IMU): the
+    scale lives in the accelerations, which on a smooth path come where the camera is slow and the
+    flow alone makes few keyframes (the 300-frame orbit's first two keyframes are frames 0 and 23;
+    its scale's Cramer-Rao bound is 1.44 % on the flow's keyframes, 1.17 % with frames 8, 16 and
+    299 added, mvrope.slam.imu_scale_bound). Off by default: 0.3 s measured scale errors of RMS
+    0.24 % against 0.44 % on six hand-held seeds, but 2.05 % against 1.73 % on ten orbit seeds
+    (seed 0: 3.89 % against 0.83 %); neither is a significant change on the orbit, where the
+    IMU's information is small whatever the keyframes."""
 
     init_keyframes: int = 10
     init_min_s: float = 1.5
@@ -91,6 +100,7 @@ class ImuSlamConfig:
     refine_span_factors: tuple[float, ...] = (2.0, 4.0)
     init_accel_bias_sigma: float = 0.02
     inertial_only: bool = False
+    max_keyframe_interval_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -209,6 +219,8 @@ class DenseSlam:
         self.K = intrinsics.K
         self.grid = Grid.from_intrinsics(intrinsics)
         self.config = config
+        self._motion_config = config.motion if imu is None or config.motion.max_interval_s is not None \
+            else replace(config.motion, max_interval_s=config.imu.max_keyframe_interval_s)
         self.flow = flow if flow is not None else DisFlowEstimator()
         self.kfs: list[_Keyframe] = []
         self.edges: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
@@ -244,7 +256,7 @@ class DenseSlam:
             return self._lost(frame_index, LOST_TEXTURE, f"textured cells {np.mean(tex > 0.5):.2f}")
         flow = self.flow.flow(kf.gray, gray, self._track_flow)
         conf = pixel_confidence(kf.gray, gray, flow, None)
-        decision = motion_decision(flow, conf, self.grid.factor, self.config.motion)
+        decision = motion_decision(flow, conf, self.grid.factor, self._motion_config, timestamp_s - kf.timestamp_s)
         self.timings["track"] += time.perf_counter() - t0
         if decision.lost:
             return self._lost(frame_index, LOST_MATCHES, f"matched pixels {decision.match_fraction:.2f}")

@@ -36,6 +36,7 @@ bundle-adjusted depth there instead.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -545,10 +546,13 @@ def stereo_depth(rgb_l: np.ndarray, rgb_r: np.ndarray, fx_px: float, baseline_m:
     gray_l = cv2.cvtColor(np.ascontiguousarray(rgb_l), cv2.COLOR_RGB2GRAY)
     gray_r = cv2.cvtColor(np.ascontiguousarray(rgb_r), cv2.COLOR_RGB2GRAY)
     num = disparity_range_px(fx_px, baseline_m, config.min_depth_m)
-    disp = refine_disparity(rgb_l, rgb_r, semi_global_disparity(gray_l, gray_r, num, config), config)
-    measured = measured_mask(rgb_l, rgb_r, disp, config)
-    if config.cross_check:
-        disp, measured = cross_checked(disp, measured, *right_view_disparity(rgb_l, rgb_r, num, config))
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="right-view") as pool:
+        # the right view's matching on the second core (SGBM and the large array steps release the GIL)
+        right = pool.submit(right_view_disparity, rgb_l, rgb_r, num, config) if config.cross_check else None
+        disp = refine_disparity(rgb_l, rgb_r, semi_global_disparity(gray_l, gray_r, num, config), config)
+        measured = measured_mask(rgb_l, rgb_r, disp, config)
+        if right is not None:
+            disp, measured = cross_checked(disp, measured, *right.result())
     surfaces = fit_flat_regions(rgb_l, rgb_r, disp, measured, config).disparity()
     combined = np.where(surfaces > 0, surfaces, np.where(measured, disp, 0.0))
     inside = (np.arange(disp.shape[1])[None, :] - combined) >= 0      # the match lies in the right image

@@ -19,6 +19,16 @@ def test_motion_filter_makes_a_keyframe_only_above_the_mean_grid_flow_threshold(
     assert fast.is_keyframe and not fast.lost
 
 
+def test_a_frame_past_the_longest_keyframe_interval_is_a_keyframe_whatever_its_flow():
+    cfg = MotionFilterConfig(thresh_grid_px=1.0, min_match_fraction=0.2, max_interval_s=0.3)
+    conf, still = np.ones((240, 320)), np.zeros((240, 320, 2))
+    assert not motion_decision(still, conf, 8, cfg, since_keyframe_s=0.29).is_keyframe
+    assert motion_decision(still, conf, 8, cfg, since_keyframe_s=0.3).is_keyframe
+    lost = np.zeros((240, 320))
+    assert motion_decision(still, lost, 8, cfg, since_keyframe_s=1.0).lost  # but never an unmatched frame
+    assert not motion_decision(still, conf, 8, MotionFilterConfig(), since_keyframe_s=100.0).is_keyframe
+
+
 def test_too_few_matched_pixels_is_tracking_loss_not_a_keyframe():
     cfg = MotionFilterConfig(thresh_grid_px=1.0, min_match_fraction=0.2)
     conf = np.zeros((240, 320))
