@@ -9,6 +9,7 @@ EuRoC-noise IMU), then prints per sequence:
   * ATE RMSE after SE(3) alignment, scale error (Sim(3) scale), median object depth error;
   * with the IMU, the Cramer-Rao bound of the scale on the SLAM's keyframes (exact visual shape,
     and with white visual noise) and the IMU-only efficient estimate's error from the true poses;
+  * with the depth factor, the same for the fast profile (SlamConfig.fast(): fewer flow edges);
   * throughput in keyframes/s and frames/s, next to the baseline: the same SLAM whose BA solves
     the full system without the Schur complement (--no-baseline to skip it);
   * Open3D on the same colour, sensor depth and intrinsics, when open3d is importable: its RGB-D
@@ -264,6 +265,7 @@ def main():
                 flow_report(seq, 6, False)
                 flow_report(seq, 6, True)
                 kf_frames, wall = slam_report(seq, "SLAM, depth factor (Schur complement)", SlamConfig())
+                slam_report(seq, "SLAM, depth factor, fast profile (SlamConfig.fast())", SlamConfig.fast())
                 if not args.no_baseline:
                     _, wall_full = slam_report(seq, "baseline (full sparse solve, no Schur)", SlamConfig(use_schur=False))
                     print(f"  speed-up of the Schur complement: {wall_full / wall:.2f}x end to end")

@@ -63,7 +63,8 @@ class RunConfig:
     maps from the ground truth; masks : "gt" (the sequence's instance masks and labels) or a folder
     with NNNN_mask.png and NNNN_meta.txt per frame (the sequence-folder layout); keyframe_every :
     every N-th frame is a keyframe under oracle_poses (the SLAM chooses its own); scale : the
-    SLAM's scale factor ("depth", "stereo" or "imu"); seed : seeds all randomness."""
+    SLAM's scale factor ("depth", "stereo" or "imu"); slam_profile : "accurate" or "fast"
+    (mvrope.slam.slam.SLAM_PROFILES); seed : seeds all randomness."""
 
     oracle_poses: bool = False
     oracle_depth: bool = False
@@ -73,8 +74,13 @@ class RunConfig:
     seed: int = 0
     fusion: FusionConfig = field(default_factory=FusionConfig)
     scale: str = "depth"
+    slam_profile: str = "accurate"
 
     def __post_init__(self):
+        from mvrope.slam.slam import SLAM_PROFILES
+
+        if self.slam_profile not in SLAM_PROFILES:
+            raise ConfigError(f"slam_profile must be one of {', '.join(SLAM_PROFILES)}, got {self.slam_profile!r}")
         if self.scale not in SCALE_SOURCES:
             raise ConfigError(f"scale must be one of {', '.join(SCALE_SOURCES)}, got {self.scale!r}")
         if self.keyframe_every < 1:
@@ -149,11 +155,11 @@ def slam_keyframes(sequence: Sequence, config: RunConfig,
                    progress: Callable[[int, int], None] | None = None) -> Iterator[tuple[Keyframe, Frame]]:
     """Keyframes from the dense SLAM (poses in the first keyframe's frame, metric depth, pose
     covariances); masks and NOCS maps as the config asks. ``progress(frame, n_frames)``."""
-    from mvrope.slam.slam import run_slam
+    from mvrope.slam.slam import SLAM_PROFILES, run_slam
 
     check_stages_available(config)
     masks = None if config.masks == "gt" else _MaskFolder(config.masks)
-    result = run_slam(sequence, progress=progress, scale=config.scale)
+    result = run_slam(sequence, SLAM_PROFILES[config.slam_profile](), progress=progress, scale=config.scale)
     for event in result.events:
         logger.warning("SLAM: frame %d not integrated (%s: %s)", event.frame_index, event.reason, event.detail)
     for k, skf in enumerate(result.keyframes):

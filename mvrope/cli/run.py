@@ -33,6 +33,9 @@ def register(sub) -> None:
                    help="instance masks: gt (the sequence's) or a folder of NNNN_mask.png + NNNN_meta.txt")
     p.add_argument("--keyframe-every", type=int, default=5, metavar="N", help="with --oracle poses, every N-th frame is a keyframe (5); "
                         "the SLAM picks its own keyframes by flow magnitude")
+    p.add_argument("--slam-profile", choices=("accurate", "fast"), default="accurate",
+                   help="SLAM settings: accurate (default) or fast (fewer flow edges, ~20 %% more "
+                        "keyframes/s, ATE ~0.15 mm more on the small preset)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (0)")
     p.add_argument("--loss", choices=("l2", "huber", "gnc"), default="gnc",
                    help="pose-graph loss: l2, huber, gnc (robust to many outliers; default)")
@@ -51,7 +54,7 @@ def build_config(args):
         fusion = FusionConfig(pose_graph=PoseGraphConfig(loss=args.loss))
         return RunConfig(oracle_poses="poses" in oracles, oracle_depth="depth" in oracles,
                          oracle_nocs="nocs" in oracles, masks=args.masks, keyframe_every=args.keyframe_every,
-                         seed=args.seed, fusion=fusion, scale=args.scale)
+                         seed=args.seed, fusion=fusion, scale=args.scale, slam_profile=args.slam_profile)
     except ConfigError as exc:
         raise ConfigError(f"command line: {exc}") from None
 

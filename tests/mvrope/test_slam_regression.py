@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from mvrope.cli import main as mvrope_main
+from mvrope.errors import ConfigError
 from mvrope.eval.trajectory_metrics import trajectory_metrics
 from mvrope.io.readers import read_sequence
 from mvrope.io.tum import read_tum
@@ -107,6 +108,19 @@ def test_slam_with_depth_factor_meets_the_issue_targets_for_trajectory_scale_and
     assert min(coverage) > MIN_OBJECT_COVERAGE
 
 
+def test_the_fast_profile_also_meets_the_issue_targets_for_trajectory_and_scale(sequence):
+    from mvrope.slam.slam import SlamConfig
+
+    result = run_slam(sequence, SlamConfig.fast())
+    idx = [k.frame_index for k in result.keyframes]
+    est = np.stack([k.T_world_cam for k in result.keyframes])
+    se3 = trajectory_metrics(sequence.T_world_cam[idx], est, "se3")
+    sim3 = trajectory_metrics(sequence.T_world_cam[idx], est, "sim3")
+    print(f"fast profile: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, "
+          f"scale error {100 * abs(sim3.scale - 1):.3f} %")
+    assert se3.ate_rmse_m < ATE_M and abs(sim3.scale - 1) < SCALE_REL
+
+
 def test_keyframe_relative_covariances_are_symmetric_positive_definite_except_the_first(result):
     covs = [k.covariance_rel for k in result.keyframes]
     assert covs[0] is None
@@ -186,6 +200,8 @@ def test_every_scale_factor_is_available_and_the_nocs_predictor_is_not_yet():
         check_stages_available(RunConfig(oracle_nocs=True, scale=scale))
     with pytest.raises(StageUnavailableError, match="NOCS predictor"):
         check_stages_available(RunConfig(scale="imu"))
+    with pytest.raises(ConfigError, match="slam_profile must be one of accurate, fast, got 'quick'"):
+        RunConfig(slam_profile="quick")
 
 
 def test_mvrope_run_with_depth_scale_writes_the_slam_keyframe_trajectory(sequence_path, sequence, tmp_path):
@@ -197,6 +213,7 @@ def test_mvrope_run_with_depth_scale_writes_the_slam_keyframe_trajectory(sequenc
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["trajectory"]["align"] == "se3" and metrics["trajectory"]["ate_rmse_m"] < ATE_M
     assert metrics["config"]["scale"] == "depth" and not metrics["config"]["oracle_poses"]
+    assert metrics["config"]["slam_profile"] == "accurate"
     assert metrics["objects_summary"]["n_matched"] >= 1
 
 
