@@ -86,15 +86,16 @@ def estimate_gyro_bias(times_s: np.ndarray, R_world_imu: np.ndarray, imu: ImuSam
 
 
 def align_visual_inertial(times_s: np.ndarray, T_world_cam: np.ndarray, T_cam_imu: np.ndarray, imu: ImuSamples,
-                          noise: ImuNoise) -> ImuAlignment:
-    """Align K >= 3 keyframes (times (K,) s, visual poses (K, 4, 4), translation up to scale)."""
+                          noise: ImuNoise, gyro_bias: np.ndarray | None = None) -> ImuAlignment:
+    """Align K >= 3 keyframes (times (K,) s, visual poses (K, 4, 4), translation up to scale).
+    gyro_bias : (3,) rad/s known better than step 1 would estimate it (a still start's), or None."""
     K = len(times_s)
     if K < 3:
         raise ValueError(f"visual-inertial alignment needs at least 3 keyframes, got {K}")
     R_wc, p_wc = T_world_cam[:, :3, :3], T_world_cam[:, :3, 3]
     R_ci, p_ci = T_cam_imu[:3, :3], T_cam_imu[:3, 3]
     R_wi = R_wc @ R_ci
-    bg = estimate_gyro_bias(times_s, R_wi, imu, noise)
+    bg = estimate_gyro_bias(times_s, R_wi, imu, noise) if gyro_bias is None else np.asarray(gyro_bias, dtype=float)
     bias = np.concatenate([np.zeros(3), bg])
     rows_A, rows_b, floor_p, floor_v = [], [], [], []
     n = 3 * K + 4

@@ -50,7 +50,9 @@ class ImuTerms:
     between consecutive members; velocities : (N, 3) m/s, navigation frame; biases : (N, 6)
     (accel, gyro); state_free : (N,) bool, velocity and bias free; gravity_free : the two tilt
     angles are variables; bias_prior_at : position whose bias gets the noise's prior, or None;
-    bias_prior_span_s : the time the prior covers (turn-on bias plus the random walk over it).
+    bias_prior_span_s : the time the prior covers (turn-on bias plus the random walk over it);
+    gyro_bias_prior : (3,) rad/s mean of the gyroscope part of that prior (None: zero) and
+    gyro_bias_prior_sigma : its std (rad/s; None: the noise's), e.g. from a still start.
     """
 
     T_cam_imu: np.ndarray
@@ -63,6 +65,8 @@ class ImuTerms:
     noise: ImuNoise
     bias_prior_at: int | None = None
     bias_prior_span_s: float = 1.0
+    gyro_bias_prior: np.ndarray | None = None
+    gyro_bias_prior_sigma: float | None = None
 
     @property
     def n_extra(self) -> int:
@@ -76,8 +80,11 @@ class ImuTerms:
         if self.bias_prior_at is not None:
             n = self.bias_prior_at
             accel_sigma, gyro_sigma = self.noise.bias_sigmas(self.bias_prior_span_s)
+            if self.gyro_bias_prior_sigma is not None:
+                gyro_sigma = self.gyro_bias_prior_sigma
             sigmas = np.r_[np.full(3, accel_sigma), np.full(3, gyro_sigma)]
-            graph.add(gtsam.PriorFactorConstantBias(_B(n), gtsam.imuBias.ConstantBias(),
+            mean = np.zeros(3) if self.gyro_bias_prior is None else np.asarray(self.gyro_bias_prior, dtype=float)
+            graph.add(gtsam.PriorFactorConstantBias(_B(n), gtsam.imuBias.ConstantBias(np.zeros(3), mean),
                                                     gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
         return graph
 

@@ -19,6 +19,7 @@ consecutive keyframes (:mod:`mvrope.slam.scale_imu`) and the IMU predicts each n
 from __future__ import annotations
 
 import logging
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -36,6 +37,7 @@ from mvrope.slam.lie import adjoint
 from mvrope.errors import MvropeError
 from mvrope.slam.imu_alignment import align_visual_inertial, refine_inertial_only
 from mvrope.slam.imu_preintegration import ImuNoise, preintegrate
+from mvrope.slam.imu_static import StaticGyroBias, static_gyro_bias
 from mvrope.slam.scale_depth import DepthPrior, DepthPriorConfig, depth_prior
 from mvrope.slam.scale_imu import GyroTerms, ImuTerms
 from mvrope.slam.scale_stereo import stereo_keyframe
@@ -47,6 +49,9 @@ logger = logging.getLogger(__name__)
 LOST_TEXTURE = "textureless"
 LOST_MATCHES = "no-matches"
 LOST_BA = "ba-rejected"
+STILL_FLOW_PX = 0.3
+"""With the IMU, frames whose mean flow against the first frame stays below this (full-resolution
+px; DIS on two images of a still camera: sensor noise) extend the still start."""
 TWO_VIEW_THREADS = 2
 """Threads for the monocular keyframes' two-view depth in finish (the project's 2-core target)."""
 MIN_CONFIDENT_FRACTION = 0.05
@@ -240,6 +245,8 @@ class DenseSlam:
         self.edges: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self.events: list[TrackingEvent] = []
         self._track_flow = None
+        self._still_until, self._still_done = None, False  # the still start (IMU mode)
+        self.static_gyro_bias: StaticGyroBias | None = None
         self._n_frames = 0
         self.passes_skipped = 0
         self.timings = {"flow": 0.0, "stereo": 0.0, "ba": 0.0, "track": 0.0, "final_ba": 0.0, "imu": 0.0}
@@ -274,10 +281,27 @@ class DenseSlam:
         self.timings["track"] += time.perf_counter() - t0
         if decision.lost:
             return self._lost(frame_index, LOST_MATCHES, f"matched pixels {decision.match_fraction:.2f}")
+        if self.imu is not None and len(self.kfs) == 1 and not self._still_done:
+            self._note_stillness(timestamp_s, decision.mean_flow_grid_px * self.grid.factor)
         self._track_flow = flow
         if decision.is_keyframe:
             return self._add_keyframe(frame_index, timestamp_s, rgb, depth_m, right_rgb, flow, conf)
         return None
+
+    def _note_stillness(self, timestamp_s: float, mean_flow_px: float) -> None:
+        """Extend the still start while a frame barely moves against the first one; at the first
+        frame that does, estimate the gyroscope bias over it (:mod:`mvrope.slam.imu_static`)."""
+        if mean_flow_px < STILL_FLOW_PX:
+            self._still_until = timestamp_s
+            return
+        self._still_done = True
+        if self._still_until is not None:
+            self.static_gyro_bias = static_gyro_bias(self.imu, self.kfs[0].timestamp_s, self._still_until,
+                                                     self.imu_noise)
+            if self.static_gyro_bias is not None:
+                logger.info("still start %.2f-%.2f s: gyroscope bias %s rad/s (+- %.1e)", self.static_gyro_bias.t0_s,
+                            self.static_gyro_bias.t1_s, np.round(self.static_gyro_bias.gyro_bias_rad_s, 5),
+                            self.static_gyro_bias.sigma_rad_s)
 
     def _measurements(self, rgb, depth_m, right_rgb):
         """(depth prior, stereo edge or None, initial inverse depth (M,), 0 = unknown, full-resolution
@@ -468,17 +492,26 @@ class DenseSlam:
             return None
         pims = tuple((n, n + 1, self._pim(members[n], members[n + 1])) for n in range(len(members) - 1))
         span = self.kfs[members[-1]].timestamp_s - self.kfs[members[0]].timestamp_s
+        still, prior_mean, prior_sigma = self.static_gyro_bias, None, None
+        if still is not None:  # the still start's bias, its error and the random walk since
+            prior_mean = still.gyro_bias_rad_s
+            prior_sigma = math.hypot(still.sigma_rad_s, self.imu_noise.gyro_random_walk * math.sqrt(max(span, 1.0)))
         return ImuTerms(self.T_cam_imu, self.R_nav_world, pims, np.stack([self.kfs[k].velocity for k in members]),
                         np.stack([self.kfs[k].bias for k in members]), np.asarray(state_free, dtype=bool),
-                        gravity_free, self.imu_noise, 0 if bias_prior else None, span)
+                        gravity_free, self.imu_noise, 0 if bias_prior else None, span, prior_mean, prior_sigma)
 
     def _gyro_pair(self, i: int, j: int, t0_s: float, t1_s: float):
         """(i, j, R_imu_i_imu_j, covariance) from the gyroscope between two times, bias taken as
-        zero with the bias's std at t1 (turn-on bias and random walk) added to the covariance."""
+        zero with the bias's std at t1 (turn-on bias and random walk) added to the covariance, or
+        as the still start's estimate with its error and the random walk since."""
         t0 = time.perf_counter()
-        pim = preintegrate(self.imu, t0_s, t1_s, self.imu_noise)
-        dt = t1_s - t0_s
+        bias, still = None, self.static_gyro_bias
         _, gyro_sigma = self.imu_noise.bias_sigmas(t1_s - self.kfs[0].timestamp_s if self.kfs else 0.0)
+        if still is not None:  # the still start's bias, its error and the random walk since
+            bias = np.r_[np.zeros(3), still.gyro_bias_rad_s]
+            gyro_sigma = math.hypot(still.sigma_rad_s, self.imu_noise.gyro_random_walk * math.sqrt(max(t1_s - still.t1_s, 0.0)))
+        pim = preintegrate(self.imu, t0_s, t1_s, self.imu_noise, bias)
+        dt = t1_s - t0_s
         cov = pim.preintMeasCov()[:3, :3] + np.eye(3) * (gyro_sigma * dt) ** 2
         self.timings["imu"] += time.perf_counter() - t0
         return i, j, pim.deltaRij().matrix(), cov
@@ -516,7 +549,9 @@ class DenseSlam:
         t0 = time.perf_counter()
         times = np.array([kf.timestamp_s for kf in self.kfs])
         T_world_cam = np.stack([np.linalg.inv(kf.T_cam_world) for kf in self.kfs])
-        alignment = align_visual_inertial(times, T_world_cam, self.T_cam_imu, self.imu, self.imu_noise)
+        still = self.static_gyro_bias
+        alignment = align_visual_inertial(times, T_world_cam, self.T_cam_imu, self.imu, self.imu_noise,
+                                          None if still is None else still.gyro_bias_rad_s)
         self.timings["imu"] += time.perf_counter() - t0
         if not alignment.ok:
             self._imu_reason = alignment.reason

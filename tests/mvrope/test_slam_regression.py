@@ -18,6 +18,7 @@ from mvrope.pipeline import RunConfig, StageUnavailableError, check_stages_avail
 from mvrope.slam.grid import Grid
 from mvrope.slam.scale_depth import depth_prior
 from mvrope.slam.slam import LOST_TEXTURE, ImuInitializationError, run_slam
+from mvrope.slam.imu_preintegration import ImuNoise
 from mvrope.types import ImuSamples
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
@@ -361,3 +362,67 @@ def test_mvrope_run_with_imu_scale_writes_a_metric_trajectory(imu_sequence_path,
                         "--no-progress"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["config"]["scale"] == "imu" and metrics["trajectory"]["ate_rmse_m"] < IMU_ATE_M
+
+
+STILL_S = 1.0
+"""Still start prepended to the IMU sequence (EuRoC's recordings begin at rest for seconds)."""
+STILL_GYRO_BIAS = np.array([0.04, -0.03, 0.05])
+"""rad/s added to every gyroscope reading: EuRoC-sized, five times the 0.01 rad/s prior."""
+
+
+def with_still_start(sequence, rng, gyro_bias=STILL_GYRO_BIAS):
+    """The sequence behind STILL_S of rest (the first frame repeated, IMU readings at rest with
+    the simulator's noise) and with ``gyro_bias`` (rad/s) on the gyroscope throughout."""
+    fps = 1.0 / float(np.median(np.diff(sequence.timestamps_s)))
+    n_still = int(round(STILL_S * fps))
+    times = np.concatenate([np.arange(n_still) / fps, sequence.timestamps_s + STILL_S])
+    poses = np.concatenate([np.repeat(sequence.T_world_cam[:1], n_still, 0), sequence.T_world_cam])
+
+    def load(index, parts=None):
+        f = sequence.frame(max(index - n_still, 0), parts)
+        return dataclasses.replace(f, index=index, timestamp_s=float(times[index]))
+
+    imu, noise = sequence.imu, ImuNoise.from_meta(sequence.meta)
+    dt = float(np.median(np.diff(imu.timestamps_s)))
+    t_still = np.arange(0.0, STILL_S, dt)
+    white = lambda density: density / np.sqrt(dt) * rng.standard_normal((len(t_still), 3))
+    at_rest = sequence.meta["imu_gt"].accel_m_s2[0]  # the trajectory starts at rest
+    moved = imu.timestamps_s + STILL_S
+    later = moved > t_still[-1]
+    biased = ImuSamples(np.concatenate([t_still, moved[later]]),
+                        np.concatenate([white(noise.gyro_noise_density), imu.gyro_rad_s[later]]) + gyro_bias,
+                        np.concatenate([at_rest + white(noise.accel_noise_density), imu.accel_m_s2[later]]))
+    return dataclasses.replace(sequence, timestamps_s=times, T_world_cam=poses, load_frame=load, imu=biased)
+
+
+STILL_BIAS_INVARIANCE_REL = 0.002
+"""With the bias taken from the still start, the run with a gyroscope five times off the prior
+and the run with an unbiased one see the same bias-corrected readings up to the two estimates'
+errors (~2e-4 rad/s): their map scales agree within 0.2 % (measured: to 0.001 %). Without the
+still start the biased run does not align at all; with the estimate but the bias prior left at
+zero its scale came out 45 % off."""
+
+
+def _slam_with_imu(seq):
+    from mvrope.slam.slam import DenseSlam
+
+    slam = DenseSlam(seq.intrinsics, imu=seq.imu, T_cam_imu=seq.T_cam_imu, imu_noise=ImuNoise.from_meta(seq.meta))
+    for i in range(len(seq)):
+        f = seq.frame(i, set())
+        slam.add_frame(f.index, f.timestamp_s, f.color_rgb)
+    return slam, slam.finish()
+
+
+def test_a_still_start_gives_the_gyroscope_bias_that_keeps_the_monocular_start_metric(imu_sequence):
+    seq = with_still_start(imu_sequence, np.random.default_rng(0))
+    slam, result = _slam_with_imu(seq)
+    still = slam.static_gyro_bias
+    print(f"still start {still.t0_s:.2f}-{still.t1_s:.2f} s: bias error "
+          f"{np.round(still.gyro_bias_rad_s - STILL_GYRO_BIAS, 5)} rad/s (sigma {still.sigma_rad_s:.1e})")
+    assert np.all(np.abs(still.gyro_bias_rad_s - STILL_GYRO_BIAS) < 3 * still.sigma_rad_s)
+    assert still.t1_s >= STILL_S - 1e-9  # the motion's first frames are cut by the gyroscope, not more
+    se3, _, ratio = metric_errors("imu after a still start, biased gyroscope", seq, result)
+    _, unbiased = _slam_with_imu(with_still_start(imu_sequence, np.random.default_rng(0), np.zeros(3)))
+    _, _, ratio_unbiased = metric_errors("imu after a still start, unbiased", seq, unbiased)
+    assert se3.ate_rmse_m < IMU_ATE_M
+    assert abs(ratio - ratio_unbiased) < STILL_BIAS_INVARIANCE_REL
