@@ -20,25 +20,22 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
-import tomllib
 
 import numpy as np
 import scipy.stats
 
 from mvrope.slam.imu_preintegration import ImuNoise
 from mvrope.slam.imu_scale_bound import imu_scale_bound, linearised_scale_step, scale_system
-from sim.config import PRESET_DIR, scene_config_from_dict
+from bench_slam import scene_config
 from sim.generator import camera_trajectory
 from sim.sensors import SensorRig
 from sim.sensors.imu_model import imu_kinematics
-from sim.trajectory import frame_times, make_trajectory
+from sim.trajectory import SampledOnce, frame_times, make_trajectory
 
 FRAMES = 300
 KEYFRAMES = 36
 """~8.5 frames apart, as the dense SLAM picks them on these sequences (~35 of 300)."""
 VISUAL_SIGMAS_M = (0.0, 1.5e-3)
-SLAM_MEASURED = {("orbit", 0): 0.82, ("orbit", 1): 2.31, ("handheld", 0): 0.50, ("handheld", 1): 0.20}
-"""Scale error (%) of the dense SLAM with --scale imu on these sequences (bench_slam.py, issue notes)."""
 ORBIT_VARIANTS = (
     ("as generated (ease 1 s, sweep 120 deg)", {}),
     ("no ease: constant speed", {"ease": False}),
@@ -52,20 +49,6 @@ ORBIT_VARIANTS = (
 )
 
 
-class SampledOnce:
-    """A trajectory whose exact kinematics at one set of times are computed once: the IMU
-    simulator only calls ``sample``, so repeated draws differ only in noise and bias."""
-
-    def __init__(self, trajectory):
-        self.trajectory = trajectory
-        self._cache = None
-
-    def sample(self, t):
-        if self._cache is None or not np.array_equal(self._cache.t_s, t):
-            self._cache = self.trajectory.sample(t)
-        return self._cache
-
-
 @dataclasses.dataclass(frozen=True)
 class Setup:
     trajectory: object
@@ -76,14 +59,7 @@ class Setup:
 
 def make_setup(kind: str, seed: int) -> Setup:
     """The scene config of bench_slam.py's IMU sequences (without rendering anything)."""
-    d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
-    d["frames"], d["seed"] = FRAMES, seed
-    d["camera"].update(width=320, height=240, trajectory=kind)
-    if kind != "orbit":
-        for key in ("radius_m", "height_m", "sweep_deg"):
-            d["camera"].pop(key)
-    d["sensors"] = {"depth": "ideal", "imu": "euroc"}
-    config = scene_config_from_dict(d)
+    config = scene_config(FRAMES, kind, seed, "imu")
     rig = SensorRig.from_config(config.sensors, config.camera.fps)
     # The noise model the SLAM reads back from sequence.json (ImuNoise.from_meta).
     noise = ImuNoise.from_meta({"sensors": {"imu": {"params": dataclasses.asdict(rig.imu)}}})
@@ -161,7 +137,7 @@ def report_trajectory(kind: str, draws: int):
         b = bound(s, kf)
         err = monte_carlo(s, kf, [seed], 0.0)[0]
         print(f"  sequence seed {seed}: bound {pct(b.sigma_rel)}, IMU-only linearised estimate error with this "
-              f"sequence's IMU {pct(abs(err))}, dense SLAM measured {SLAM_MEASURED[(kind, seed)]:.2f} %")
+              f"sequence's IMU {pct(abs(err))} (bench_slam.py --seed {seed} prints the dense SLAM's beside its bound)")
 
 
 def report_variants():

@@ -50,7 +50,8 @@ from sim.sensors import StructuredLightParams
 CONFIDENT = 0.5
 
 
-def make_sequence(out: Path, frames: int, trajectory: str, seed: int, scale: str = "depth"):
+def scene_config(frames: int, trajectory: str, seed: int, scale: str = "depth"):
+    """The small preset at 320x240 with the sensors of one scale factor."""
     d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
     d["frames"], d["seed"] = frames, seed
     d["camera"].update(width=320, height=240, trajectory=trajectory)
@@ -59,7 +60,11 @@ def make_sequence(out: Path, frames: int, trajectory: str, seed: int, scale: str
             d["camera"].pop(key)
     d["sensors"] = {"depth": {"depth": "structure"}, "stereo": {"depth": "ideal", "stereo": True},
                     "imu": {"depth": "ideal", "imu": "euroc"}}[scale]
-    generate_sequence(scene_config_from_dict(d), out)
+    return scene_config_from_dict(d)
+
+
+def make_sequence(out: Path, frames: int, trajectory: str, seed: int, scale: str = "depth"):
+    generate_sequence(scene_config(frames, trajectory, seed, scale), out)
     return read_sequence(out)
 
 

@@ -528,3 +528,18 @@ def duration_for_frames(n_frames: int, fps: float) -> float:
     if int(n_frames) != n_frames or n_frames < 2:
         raise ConfigError(f"frames: a moving camera needs at least 2 frames, got {n_frames}")
     return float(frame_times(n_frames, fps)[-1])
+
+
+class SampledOnce:
+    """A trajectory whose samples at the last times asked for are kept: the IMU simulator only
+    calls ``sample`` (the exact kinematics, the same in every draw), so Monte Carlo draws over one
+    trajectory differ only in the simulator's noise and bias, without recomputing them."""
+
+    def __init__(self, trajectory):
+        self.trajectory = trajectory
+        self._cache = None
+
+    def sample(self, t):
+        if self._cache is None or not np.array_equal(self._cache.t_s, t):
+            self._cache = self.trajectory.sample(t)
+        return self._cache

@@ -38,6 +38,7 @@ import scipy.sparse.linalg
 
 from mvrope.slam.imu_preintegration import ImuNoise, preintegrate
 from mvrope.slam.lie import skew
+from mvrope.slam.scale_imu import _B, _V, _X  # gtsam keys of the IMU terms
 from mvrope.types import ImuSamples
 
 log = logging.getLogger(__name__)
@@ -49,18 +50,6 @@ _TILT = np.eye(3)[:, :2]
 _STATE_FIT_ITERATIONS = 2
 """Gauss-Newton rounds of the velocity / bias fit at the true poses (the IMU terms are linear in
 the velocities and, to gtsam's first-order bias correction, in the biases: one round is exact)."""
-
-
-def _X(k):
-    return gtsam.symbol("x", k)
-
-
-def _V(k):
-    return gtsam.symbol("v", k)
-
-
-def _B(k):
-    return gtsam.symbol("b", k)
 
 
 @dataclass(frozen=True)

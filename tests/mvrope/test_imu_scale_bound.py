@@ -15,7 +15,7 @@ from mvrope.slam.imu_preintegration import GRAVITY_M_S2, ImuNoise, preintegrate
 from mvrope.slam.imu_scale_bound import (imu_scale_bound, linearised_scale_step, scale_system)
 from mvrope.types import ImuSamples
 from sim.sensors.imu_model import IMU_PRESETS, T_CAM_IMU_DEFAULT, imu_kinematics, simulate_imu
-from sim.trajectory import TrajectoryConfig, make_trajectory
+from sim.trajectory import SampledOnce, TrajectoryConfig, make_trajectory
 
 ACCEL_DENSITY = 2.0e-3
 """EuRoC ADIS16448 accelerometer white noise (m/s^2/sqrt(Hz))."""
@@ -174,24 +174,9 @@ ratio of stds within about [0.89, 1.11]); a bound off by a factor (missing sqrt 
 units, a dropped random-walk term) falls outside."""
 
 
-class _SampledOnce:
-    """The trajectory with its samples at one set of times kept: simulate_imu only calls
-    ``sample`` (the exact kinematics, the same in every draw), so the draws differ only in the
-    simulator's noise and bias."""
-
-    def __init__(self, trajectory):
-        self.trajectory = trajectory
-        self._cache = None
-
-    def sample(self, t):
-        if self._cache is None or not np.array_equal(self._cache.t_s, t):
-            self._cache = self.trajectory.sample(t)
-        return self._cache
-
-
 @pytest.mark.parametrize("visual_sigma_m", [0.0, 3e-4])
 def test_monte_carlo_scale_error_of_the_efficient_estimator_matches_the_bound(visual_sigma_m):
-    traj = _SampledOnce(_handheld(MC_DURATION_S, seed=2))
+    traj = SampledOnce(_handheld(MC_DURATION_S, seed=2))
     times = np.arange(0.0, MC_DURATION_S + 1e-9, MC_KEYFRAME_DT_S)
     T_world_cam = traj.trajectory.T_world_cam(times)
     _, v, _, _ = imu_kinematics(traj.trajectory, T_CAM_IMU_DEFAULT, times)
