@@ -153,9 +153,9 @@ class SlamConfig:
         """The throughput profile: a new keyframe's edges are measured again only where the BA
         moved their prediction by over 1 px, and it links one co-visible older keyframe instead
         of two. On the 300-frame small-preset sequences (benchmarks/bench_slam.py) with the depth
-        factor, orbit / hand-held: 5.4 / 4.7 keyframes/s against 4.4 / 4.1 (best of two runs on 2
-        cores), ATE 1.41 / 1.74 mm against 1.28 / 1.59 mm, scale error 0.25 / 0.43 % against
-        0.17 / 0.38 %."""
+        factor, orbit / hand-held: 5.4-5.6 / 4.7-5.3 keyframes/s against 4.4 / 4.1-4.5 (runs on 2
+        cores, best of two), ATE 1.41 / 1.74 mm against 1.28 / 1.58 mm, scale error 0.25 / 0.43 %
+        against 0.17 / 0.38 %."""
         return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1), **changes})
 
 
