@@ -13,188 +13,50 @@ With the IMU as the scale factor the SLAM starts monocular (scale pinned loosely
 inverse-depth prior on the first keyframe), aligns the keyframes with the IMU once enough of
 them exist (:mod:`mvrope.slam.imu_alignment`: scale, gravity, velocities, gyroscope bias),
 rescales the map, and from then on every BA carries the preintegrated IMU terms between
-consecutive keyframes (:mod:`mvrope.slam.scale_imu`) and the IMU predicts each new keyframe's pose.
+consecutive keyframes (:mod:`mvrope.slam.scale_imu`) and the IMU predicts each new keyframe's pose
+(DenseSlam's IMU methods: :mod:`mvrope.slam.slam_imu`). The configuration and result types are in
+:mod:`mvrope.slam.slam_types`, the per-keyframe output depth and covariance in
+:mod:`mvrope.slam.slam_output`; all are importable from here.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
-import gtsam
 import numpy as np
 
-from mvrope.slam.dense_ba import BAConfig, BAProblem, bundle_adjust, reproject
+from mvrope.slam.dense_ba import BAProblem, bundle_adjust, reproject
 from mvrope.slam.flow import DisFlowEstimator, FlowEstimator, induced_flow, pixel_confidence, pool_flow, \
     texture_weight, to_gray
-from mvrope.slam.frame_graph import FrameGraphConfig, frame_distance, new_keyframe_neighbours
+from mvrope.slam.frame_graph import frame_distance, new_keyframe_neighbours
 from mvrope.slam.grid import Grid
-from mvrope.slam.keyframes import CONFIDENT, MotionFilterConfig, motion_decision
-from mvrope.slam.lie import adjoint
-from mvrope.errors import MvropeError
-from mvrope.slam.imu_alignment import align_visual_inertial, refine_inertial_only
-from mvrope.slam.imu_preintegration import ImuNoise, preintegrate
-from mvrope.slam.imu_static import StaticGyroBias, static_gyro_bias
-from mvrope.slam.scale_depth import DepthPrior, DepthPriorConfig, depth_prior
+from mvrope.slam.imu_preintegration import ImuNoise
+from mvrope.slam.imu_static import StaticGyroBias
+from mvrope.slam.keyframes import CONFIDENT, motion_decision
+from mvrope.slam.scale_depth import DepthPrior, depth_prior
 from mvrope.slam.scale_imu import GyroTerms, ImuTerms
 from mvrope.slam.scale_stereo import stereo_keyframe
+from mvrope.slam.slam_imu import ImuCoupling
+from mvrope.slam.slam_output import output_depth, relative_covariance
+from mvrope.slam.slam_types import (COVARIANCE_INFLATION, LOST_BA, LOST_MATCHES, LOST_TEXTURE, SLAM_PROFILES,
+                                    ImuInitializationError, ImuSlamConfig, SlamConfig, SlamKeyframe, SlamResult,
+                                    TrackingEvent)
 from mvrope.slam.two_view_depth import TwoViewGeometryError, choose_partners, fuse_two_view_depths, two_view_depth
 from mvrope.types import ImuSamples, Intrinsics
 
 logger = logging.getLogger(__name__)
 
-LOST_TEXTURE = "textureless"
-LOST_MATCHES = "no-matches"
-LOST_BA = "ba-rejected"
-STILL_FLOW_PX = 0.3
-"""With the IMU, frames whose mean flow against the first frame stays below this (full-resolution
-px; DIS on two images of a still camera: sensor noise) extend the still start."""
+__all__ = ["DenseSlam", "run_slam", "SlamConfig", "ImuSlamConfig", "SLAM_PROFILES", "SlamKeyframe", "SlamResult",
+           "TrackingEvent", "ImuInitializationError", "LOST_TEXTURE", "LOST_MATCHES", "LOST_BA",
+           "COVARIANCE_INFLATION"]
+
 TWO_VIEW_THREADS = 2
 """Threads for the monocular keyframes' two-view depth in finish (the project's 2-core target)."""
 MIN_CONFIDENT_FRACTION = 0.05
 """A new keyframe's edges need confident flow on at least 5 % of their cells to be judged at all."""
-
-
-COVARIANCE_INFLATION = {"depth": 15.0, "stereo": 7.0, "imu": 15.0}
-"""The BA's pose covariance treats every cell's flow as independent, but neighbouring cells'
-errors are correlated, so it is over-confident: against the generator's ground truth, the
-relative keyframe poses' NEES (6 for a consistent 6-dof estimate) came out 90 / 92 (depth,
-orbit / hand-held), 42 (stereo) and 91 (IMU) on 120-frame small-preset sequences. The output
-covariances are multiplied by NEES / 6, rounded (calibrated on generated data, as the
-platform is for)."""
-
-
-class ImuInitializationError(MvropeError):
-    """The IMU never aligned with the visual trajectory: no metric scale."""
-
-
-@dataclass(frozen=True)
-class ImuSlamConfig:
-    """init_keyframes / init_min_s : keyframes and seconds the monocular start gathers before
-    the visual-inertial alignment is tried (then after every keyframe until it passes);
-    mono_gauge_info : information (m^2) per cell of the first keyframe's unit inverse-depth
-    prior that pins the monocular scale until the alignment (weak: a flow edge gives ~10^2);
-    init_iterations : steps of the global visual-inertial BA right after the alignment;
-    refine_span_factors : a global visual-inertial BA over all keyframes runs again once the map
-    spans these multiples of the alignment's time span (ORB-SLAM3 refines at 5 s and 15 s), and
-    in finish; inertial_only : each of those (and the one at the alignment) starts with
-    ORB-SLAM3's inertial-only scale refinement (:func:`mvrope.slam.imu_alignment.refine_inertial_only`).
-    It takes the visual map as exact; off by default: on four 300-frame sequences (orbit and
-    hand-held, seeds 0 and 1) the final scale errors were 0.50 / 1.12 / 2.51 / 0.18 % with it
-    and 0.82 / 0.50 / 2.31 / 0.20 % without; init_accel_bias_sigma : m/s^2, its
-    accelerometer-bias prior at the alignment: over those few seconds bias and scale are hard
-    to tell apart, so the bias is held near zero as in VINS-Mono's linear alignment and
-    ORB-SLAM3's first inertial-only step; later refinements use the noise model's prior;
-    max_keyframe_interval_s : the motion filter's max_interval_s with the IMU (where
-    SlamConfig.motion leaves it None; ORB-SLAM3 bounds the keyframe interval with an IMU): the
-    scale lives in the accelerations, which on a smooth path come where the camera is slow and the
-    flow alone makes few keyframes (the 300-frame orbit's first two keyframes are frames 0 and 23;
-    its scale's Cramer-Rao bound is 1.44 % on the flow's keyframes, 1.17 % with frames 8, 16 and
-    299 added, mvrope.slam.imu_scale_bound). Off by default: 0.3 s measured scale errors of RMS
-    0.24 % against 0.44 % on six hand-held seeds, but 2.05 % against 1.73 % on ten orbit seeds
-    (seed 0: 3.89 % against 0.83 %); neither is a significant change on the orbit, where the
-    IMU's information is small whatever the keyframes."""
-
-    init_keyframes: int = 10
-    init_min_s: float = 1.5
-    mono_gauge_info: float = 1.0
-    init_iterations: int = 6
-    refine_span_factors: tuple[float, ...] = (2.0, 4.0)
-    init_accel_bias_sigma: float = 0.02
-    inertial_only: bool = False
-    max_keyframe_interval_s: float | None = None
-
-
-@dataclass(frozen=True)
-class SlamConfig:
-    """window : newest keyframes whose poses the local BA frees; active : newest keyframes in the
-    local BA (the older ones fixed, the gauge); refine_passes : re-measurements of the new edges
-    around the BA's prediction; min_inlier_fraction : fraction of a new keyframe's edge cells the BA
-    must explain (of the confident ones, those within the Huber threshold), else it is rejected;
-    min_texture_fraction : fraction of textured cells a frame needs to be tracked;
-    local_iterations : BA steps per pass (DROID: 2); final_iterations : global BA steps in
-    finish (0 = none); output_consistency_rel : full-res
-    sensor depth is kept where it agrees with the BA depth within this relative band;
-    output_smooth_rel : the BA depth is upsampled where neighbouring cells agree within this band
-    (not across depth edges); remeasure_px : a refine pass measures the new edges again only
-    where the BA moved their prediction by more than this (median, full-resolution px; DIS
-    errs by ~0.2 px): 0.5 skips 10-12 of ~30 second passes on the 120-frame orbit and
-    hand-held with ATE unchanged (1.22 / 1.41 mm against 1.28 / 1.41 mm re-measuring always);
-    two_view_depth : with the IMU (monocular colour), each keyframe's output depth is the
-    two-view stereo depth from its best partner keyframes, checked against the BA depth like a
-    sensor's, instead of the BA depth alone; covariance_inflation : factor on the output pose
-    covariances (None: COVARIANCE_INFLATION of the scale factor); use_schur :
-    False solves the full BA system instead (the benchmark's baseline)."""
-
-    motion: MotionFilterConfig = field(default_factory=MotionFilterConfig)
-    graph: FrameGraphConfig = field(default_factory=FrameGraphConfig)
-    ba: BAConfig = field(default_factory=BAConfig)
-    depth: DepthPriorConfig = field(default_factory=DepthPriorConfig)
-    window: int = 5
-    active: int = 9
-    refine_passes: int = 1
-    min_inlier_fraction: float = 0.5
-    min_texture_fraction: float = 0.1
-    local_iterations: int = 2
-    final_iterations: int = 4
-    output_consistency_rel: float = 0.03
-    output_smooth_rel: float = 0.05
-    use_schur: bool = True
-    remeasure_px: float = 0.5
-    covariance_inflation: float | None = None
-    two_view_depth: bool = True
-    imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
-
-    @classmethod
-    def fast(cls, **changes) -> "SlamConfig":
-        """The throughput profile: a new keyframe's edges are measured again only where the BA
-        moved their prediction by over 1 px, and it links one co-visible older keyframe instead
-        of two. On the 300-frame small-preset sequences (benchmarks/bench_slam.py) with the depth
-        factor, orbit / hand-held: 5.4-5.6 / 4.7-5.3 keyframes/s against 4.4 / 4.1-4.5 (runs on 2
-        cores, best of two), ATE 1.41 / 1.74 mm against 1.28 / 1.58 mm, scale error 0.25 / 0.43 %
-        against 0.17 / 0.38 %."""
-        return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1), **changes})
-
-
-SLAM_PROFILES = {"accurate": SlamConfig, "fast": SlamConfig.fast}
-"""`mvrope run --slam-profile`: the SlamConfig each profile builds."""
-
-
-@dataclass(frozen=True)
-class TrackingEvent:
-    """frame_index : the frame not integrated; reason : LOST_*; detail : numbers behind it."""
-
-    frame_index: int
-    reason: str
-    detail: str
-
-
-@dataclass(frozen=True)
-class SlamKeyframe:
-    """frame_index, timestamp_s; T_world_cam : (4, 4), world = the first keyframe's camera;
-    depth_m : (H, W) float32 metric depth (m), 0 where invalid; inv_depth_grid : (h, w) BA inverse
-    depth (1/m); covariance_rel : (6, 6) covariance of T_prev_cur in gtsam Pose3 local
-    coordinates [rot (rad), trans (m)] from the global BA's reduced camera system, None for the
-    first keyframe."""
-
-    frame_index: int
-    timestamp_s: float
-    T_world_cam: np.ndarray
-    depth_m: np.ndarray
-    inv_depth_grid: np.ndarray
-    covariance_rel: np.ndarray | None
-
-
-@dataclass(frozen=True)
-class SlamResult:
-    keyframes: tuple[SlamKeyframe, ...]
-    events: tuple[TrackingEvent, ...]
-    n_frames: int
-    timings_s: dict
-
 
 class _Keyframe:
     """Mutable state of one keyframe inside the SLAM."""
@@ -213,7 +75,7 @@ class _Keyframe:
         self.bias = None      # (6,) IMU bias (accel m/s^2, gyro rad/s)
 
 
-class DenseSlam:
+class DenseSlam(ImuCoupling):
     """The incremental front end (see the module docstring)."""
 
     def __init__(self, intrinsics: Intrinsics, config: SlamConfig = SlamConfig(),
@@ -287,21 +149,6 @@ class DenseSlam:
         if decision.is_keyframe:
             return self._add_keyframe(frame_index, timestamp_s, rgb, depth_m, right_rgb, flow, conf)
         return None
-
-    def _note_stillness(self, timestamp_s: float, mean_flow_px: float) -> None:
-        """Extend the still start while a frame barely moves against the first one; at the first
-        frame that does, estimate the gyroscope bias over it (:mod:`mvrope.slam.imu_static`)."""
-        if mean_flow_px < STILL_FLOW_PX:
-            self._still_until = timestamp_s
-            return
-        self._still_done = True
-        if self._still_until is not None:
-            self.static_gyro_bias = static_gyro_bias(self.imu, self.kfs[0].timestamp_s, self._still_until,
-                                                     self.imu_noise)
-            if self.static_gyro_bias is not None:
-                logger.info("still start %.2f-%.2f s: gyroscope bias %s rad/s (+- %.1e)", self.static_gyro_bias.t0_s,
-                            self.static_gyro_bias.t1_s, np.round(self.static_gyro_bias.gyro_bias_rad_s, 5),
-                            self.static_gyro_bias.sigma_rad_s)
 
     def _measurements(self, rgb, depth_m, right_rgb):
         """(depth prior, stereo edge or None, initial inverse depth (M,), 0 = unknown, full-resolution
@@ -472,136 +319,6 @@ class DenseSlam:
             self._refine_visual_inertial(self.config.imu.init_iterations)
         return None
 
-    # ---------------------------------------------------------------- IMU
-    def _pim(self, a: int, b: int):
-        """Preintegrated IMU readings between keyframes a and b (positions in self.kfs) about a's
-        bias, cached by frame indices."""
-        ka, kb = self.kfs[a], self.kfs[b]
-        key = (ka.frame_index, kb.frame_index)
-        if key not in self._pims:
-            t0 = time.perf_counter()
-            self._pims[key] = preintegrate(self.imu, ka.timestamp_s, kb.timestamp_s, self.imu_noise, ka.bias)
-            self.timings["imu"] += time.perf_counter() - t0
-        return self._pims[key]
-
-    def _imu_terms(self, members: list[int], state_free, gravity_free: bool = False,
-                   bias_prior: bool = False) -> ImuTerms | None:
-        """The IMU terms between consecutive members (None before the alignment). gravity_free
-        only where the members are all keyframes (the tilt turns every velocity)."""
-        if not self.imu_aligned:
-            return None
-        pims = tuple((n, n + 1, self._pim(members[n], members[n + 1])) for n in range(len(members) - 1))
-        span = self.kfs[members[-1]].timestamp_s - self.kfs[members[0]].timestamp_s
-        still, prior_mean, prior_sigma = self.static_gyro_bias, None, None
-        if still is not None:  # the still start's bias, its error and the random walk since
-            prior_mean = still.gyro_bias_rad_s
-            prior_sigma = math.hypot(still.sigma_rad_s, self.imu_noise.gyro_random_walk * math.sqrt(max(span, 1.0)))
-        return ImuTerms(self.T_cam_imu, self.R_nav_world, pims, np.stack([self.kfs[k].velocity for k in members]),
-                        np.stack([self.kfs[k].bias for k in members]), np.asarray(state_free, dtype=bool),
-                        gravity_free, self.imu_noise, 0 if bias_prior else None, span, prior_mean, prior_sigma)
-
-    def _gyro_pair(self, i: int, j: int, t0_s: float, t1_s: float):
-        """(i, j, R_imu_i_imu_j, covariance) from the gyroscope between two times, bias taken as
-        zero with the bias's std at t1 (turn-on bias and random walk) added to the covariance, or
-        as the still start's estimate with its error and the random walk since."""
-        t0 = time.perf_counter()
-        bias, still = None, self.static_gyro_bias
-        _, gyro_sigma = self.imu_noise.bias_sigmas(t1_s - self.kfs[0].timestamp_s if self.kfs else 0.0)
-        if still is not None:  # the still start's bias, its error and the random walk since
-            bias = np.r_[np.zeros(3), still.gyro_bias_rad_s]
-            gyro_sigma = math.hypot(still.sigma_rad_s, self.imu_noise.gyro_random_walk * math.sqrt(max(t1_s - still.t1_s, 0.0)))
-        pim = preintegrate(self.imu, t0_s, t1_s, self.imu_noise, bias)
-        dt = t1_s - t0_s
-        cov = pim.preintMeasCov()[:3, :3] + np.eye(3) * (gyro_sigma * dt) ** 2
-        self.timings["imu"] += time.perf_counter() - t0
-        return i, j, pim.deltaRij().matrix(), cov
-
-    def _gyro_terms(self, members: list[int]) -> GyroTerms:
-        pairs = tuple(self._gyro_pair(n, n + 1, self.kfs[members[n]].timestamp_s, self.kfs[members[n + 1]].timestamp_s)
-                      for n in range(len(members) - 1))
-        return GyroTerms(self.T_cam_imu, pairs)
-
-    def _imu_prediction(self, src: _Keyframe, frame_index: int, timestamp_s: float):
-        """The new keyframe's pose predicted from the source keyframe's IMU state, and the IMU
-        terms of the motion-only BA (source fixed, new pose, velocity and bias free)."""
-        t0 = time.perf_counter()
-        pim = preintegrate(self.imu, src.timestamp_s, timestamp_s, self.imu_noise, src.bias)
-        self._pims[(src.frame_index, frame_index)] = pim
-        T_nav_world = np.eye(4)
-        T_nav_world[:3, :3] = self.R_nav_world
-        T_nav_imu = T_nav_world @ np.linalg.inv(src.T_cam_world) @ self.T_cam_imu
-        bias = gtsam.imuBias.ConstantBias(src.bias[:3], src.bias[3:])
-        state = pim.predict(gtsam.NavState(gtsam.Pose3(T_nav_imu), src.velocity), bias)
-        T_nav_imu_new = state.pose().matrix()
-        T_cam_world = np.linalg.inv(T_nav_world.T @ T_nav_imu_new @ np.linalg.inv(self.T_cam_imu))
-        terms = ImuTerms(self.T_cam_imu, self.R_nav_world, ((0, 1, pim),), np.stack([src.velocity, state.velocity()]),
-                         np.stack([src.bias, src.bias]), np.array([False, True]), False, self.imu_noise)
-        self.timings["imu"] += time.perf_counter() - t0
-        return T_cam_world, terms
-
-    def _try_imu_alignment(self) -> None:
-        """Align the monocular keyframes with the IMU once enough exist; on success rescale the
-        map to metres, set the IMU states and run a global visual-inertial BA."""
-        cfg = self.config.imu
-        n = len(self.kfs)
-        if n < cfg.init_keyframes or self.kfs[-1].timestamp_s - self.kfs[0].timestamp_s < cfg.init_min_s:
-            return
-        t0 = time.perf_counter()
-        times = np.array([kf.timestamp_s for kf in self.kfs])
-        T_world_cam = np.stack([np.linalg.inv(kf.T_cam_world) for kf in self.kfs])
-        still = self.static_gyro_bias
-        alignment = align_visual_inertial(times, T_world_cam, self.T_cam_imu, self.imu, self.imu_noise,
-                                          None if still is None else still.gyro_bias_rad_s)
-        self.timings["imu"] += time.perf_counter() - t0
-        if not alignment.ok:
-            self._imu_reason = alignment.reason
-            return
-        zero = np.zeros((self.grid.h, self.grid.w))
-        R = alignment.R_nav_world()
-        self._rescale(alignment.scale)
-        for kf, v in zip(self.kfs, alignment.velocities_world):
-            kf.prior = DepthPrior(zero, zero)  # the monocular gauge is not needed any more
-            kf.velocity = R @ v
-            kf.bias = np.r_[np.zeros(3), alignment.gyro_bias]
-        self.R_nav_world = R
-        self._pims.clear()
-        span = times[-1] - times[0]
-        logger.info("IMU aligned after %d keyframes (%.2f s): scale %.4f", n, span, alignment.scale)
-        self._refine_at_s = [times[0] + f * span for f in cfg.refine_span_factors]
-        self._refine_visual_inertial(cfg.init_iterations, accel_bias_sigma=cfg.init_accel_bias_sigma)
-
-    def _rescale(self, factor: float) -> None:
-        """Scale the map about the first keyframe's camera (the world origin)."""
-        for kf in self.kfs:
-            kf.T_cam_world = kf.T_cam_world.copy()
-            kf.T_cam_world[:3, 3] *= factor
-            kf.inv_depth = kf.inv_depth / factor
-
-    def _refine_visual_inertial(self, iterations: int, accel_bias_sigma: float | None = None) -> None:
-        """A global visual-inertial BA over all keyframes (after the inertial-only scale
-        refinement, where configured)."""
-        t0 = time.perf_counter()
-        n = len(self.kfs)
-        members = list(range(n))
-        T_cw = np.stack([kf.T_cam_world for kf in self.kfs])
-        if self.config.imu.inertial_only:
-            terms = self._imu_terms(members, [True] * n, True, True)
-            if accel_bias_sigma is not None:
-                terms = replace(terms, noise=replace(terms.noise, accel_bias_sigma=accel_bias_sigma))
-            factor, terms = refine_inertial_only(terms, T_cw)
-            self._rescale(factor)
-            for k, kf in enumerate(self.kfs):
-                kf.velocity, kf.bias = terms.velocities[k], terms.biases[k]
-            self.R_nav_world = terms.R_nav_world
-            self.timings["imu"] += time.perf_counter() - t0
-            logger.info("inertial-only refinement over %d keyframes: scale x %.4f", n, factor)
-        t0 = time.perf_counter()
-        result = bundle_adjust(self._problem(members, set(range(1, n))),
-                               replace(self.config.ba, iterations=iterations), self.config.use_schur,
-                               covariance=False, extra=self._imu_terms(members, [True] * n, True, True))
-        self._store(members, result.problem, result.extra)
-        self.timings["ba"] += time.perf_counter() - t0
-
     def _new_edge_prediction(self, active: list[int], free: set[int], new: int):
         """Where the current estimate puts the cells of the new keyframe's edges: (uv (E', M, 2)
         grid px, confident and valid (E', M))."""
@@ -696,52 +413,8 @@ class DenseSlam:
         return SlamResult(tuple(out), tuple(self.events), self._n_frames, dict(self.timings))
 
     def _output_depth(self, kf: _Keyframe) -> np.ndarray:
-        """Full-resolution metric depth: the sensor (or stereo) depth where it agrees with the BA depth, else
-        the BA depth upsampled, except across depth edges (where cells disagree) and where the BA
-        depth is unsupported (no prior and no flow)."""
-        H, W = kf.gray.shape
-        q = kf.inv_depth.reshape(self.grid.h, self.grid.w)
-        lin = self.grid.upsample(q, H, W)
-        lo = self.grid.upsample(_min_filter(q), H, W)
-        hi = self.grid.upsample(_max_filter(q), H, W)
-        smooth = (hi - lo) <= self.config.output_smooth_rel * lin
-        depth_ba = np.where(smooth & (lin > 0), 1.0 / np.maximum(lin, 1e-6), 0.0)
-        if kf.depth_m is None:
-            return depth_ba.astype(np.float32)
-        sensor = kf.depth_m
-        agree = (sensor > 0) & (np.abs(sensor * lin - 1.0) <= self.config.output_consistency_rel)
-        agree |= (sensor > 0) & ~smooth
-        return np.where(agree, sensor, depth_ba).astype(np.float32)
-
-
-def _min_filter(q):
-    from scipy.ndimage import minimum_filter
-    return minimum_filter(q, size=2, mode="nearest")
-
-
-def _max_filter(q):
-    from scipy.ndimage import maximum_filter
-    return maximum_filter(q, size=2, mode="nearest")
-
-
-def relative_covariance(cov_free: np.ndarray, k: int, T_cw_prev: np.ndarray, T_cw_cur: np.ndarray) -> np.ndarray:
-    """Covariance of T_prev_cur (gtsam Pose3 local coordinates [rot, trans], right perturbation)
-    from the joint covariance of the free poses 1..N-1 ((v, w) left perturbations of T_cam_world).
-
-    A left perturbation xi of T_cam_world is the right perturbation -xi of T_world_cam, so
-    T_prev_cur perturbs by eta_cur - Ad(T_cur_prev) eta_prev (first order); pose 0 is fixed.
-    """
-    def block(a, b):
-        if a == 0 or b == 0:
-            return np.zeros((6, 6))
-        return cov_free[6 * (a - 1):6 * a, 6 * (b - 1):6 * b]
-
-    joint = np.block([[block(k - 1, k - 1), block(k - 1, k)], [block(k, k - 1), block(k, k)]])
-    T_cur_prev = T_cw_cur @ np.linalg.inv(T_cw_prev)
-    J = np.hstack([-adjoint(T_cur_prev), np.eye(6)])
-    cov_vw = J @ joint @ J.T
-    perm = [3, 4, 5, 0, 1, 2]
-    return cov_vw[np.ix_(perm, perm)]
+        return output_depth(kf.inv_depth.reshape(self.grid.h, self.grid.w), self.grid, kf.gray.shape, kf.depth_m,
+                            self.config.output_consistency_rel, self.config.output_smooth_rel)
 
 
 def run_slam(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | None = None,

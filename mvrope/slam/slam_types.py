@@ -1,0 +1,154 @@
+"""What the dense SLAM takes and gives: its configuration (SlamConfig, ImuSlamConfig, the
+profiles) and its results (SlamKeyframe, SlamResult, TrackingEvent, the tracking-loss reasons)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mvrope.errors import MvropeError
+from mvrope.slam.dense_ba import BAConfig
+from mvrope.slam.frame_graph import FrameGraphConfig
+from mvrope.slam.keyframes import MotionFilterConfig
+from mvrope.slam.scale_depth import DepthPriorConfig
+
+LOST_TEXTURE = "textureless"
+LOST_MATCHES = "no-matches"
+LOST_BA = "ba-rejected"
+COVARIANCE_INFLATION = {"depth": 15.0, "stereo": 7.0, "imu": 15.0}
+"""The BA's pose covariance treats every cell's flow as independent, but neighbouring cells'
+errors are correlated, so it is over-confident: against the generator's ground truth, the
+relative keyframe poses' NEES (6 for a consistent 6-dof estimate) came out 90 / 92 (depth,
+orbit / hand-held), 42 (stereo) and 91 (IMU) on 120-frame small-preset sequences. The output
+covariances are multiplied by NEES / 6, rounded (calibrated on generated data, as the
+platform is for)."""
+
+
+class ImuInitializationError(MvropeError):
+    """The IMU never aligned with the visual trajectory: no metric scale."""
+
+
+@dataclass(frozen=True)
+class ImuSlamConfig:
+    """init_keyframes / init_min_s : keyframes and seconds the monocular start gathers before
+    the visual-inertial alignment is tried (then after every keyframe until it passes);
+    mono_gauge_info : information (m^2) per cell of the first keyframe's unit inverse-depth
+    prior that pins the monocular scale until the alignment (weak: a flow edge gives ~10^2);
+    init_iterations : steps of the global visual-inertial BA right after the alignment;
+    refine_span_factors : a global visual-inertial BA over all keyframes runs again once the map
+    spans these multiples of the alignment's time span (ORB-SLAM3 refines at 5 s and 15 s), and
+    in finish; inertial_only : each of those (and the one at the alignment) starts with
+    ORB-SLAM3's inertial-only scale refinement (:func:`mvrope.slam.imu_alignment.refine_inertial_only`).
+    It takes the visual map as exact; off by default: on four 300-frame sequences (orbit and
+    hand-held, seeds 0 and 1) the final scale errors were 0.50 / 1.12 / 2.51 / 0.18 % with it
+    and 0.82 / 0.50 / 2.31 / 0.20 % without; init_accel_bias_sigma : m/s^2, its
+    accelerometer-bias prior at the alignment: over those few seconds bias and scale are hard
+    to tell apart, so the bias is held near zero as in VINS-Mono's linear alignment and
+    ORB-SLAM3's first inertial-only step; later refinements use the noise model's prior;
+    max_keyframe_interval_s : the motion filter's max_interval_s with the IMU (where
+    SlamConfig.motion leaves it None; ORB-SLAM3 bounds the keyframe interval with an IMU): the
+    scale lives in the accelerations, which on a smooth path come where the camera is slow and the
+    flow alone makes few keyframes (the 300-frame orbit's first two keyframes are frames 0 and 23;
+    its scale's Cramer-Rao bound is 1.44 % on the flow's keyframes, 1.17 % with frames 8, 16 and
+    299 added, mvrope.slam.imu_scale_bound). Off by default: 0.3 s measured scale errors of RMS
+    0.24 % against 0.44 % on six hand-held seeds, but 2.05 % against 1.73 % on ten orbit seeds
+    (seed 0: 3.89 % against 0.83 %); neither is a significant change on the orbit, where the
+    IMU's information is small whatever the keyframes."""
+
+    init_keyframes: int = 10
+    init_min_s: float = 1.5
+    mono_gauge_info: float = 1.0
+    init_iterations: int = 6
+    refine_span_factors: tuple[float, ...] = (2.0, 4.0)
+    init_accel_bias_sigma: float = 0.02
+    inertial_only: bool = False
+    max_keyframe_interval_s: float | None = None
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """window : newest keyframes whose poses the local BA frees; active : newest keyframes in the
+    local BA (the older ones fixed, the gauge); refine_passes : re-measurements of the new edges
+    around the BA's prediction; min_inlier_fraction : fraction of a new keyframe's edge cells the BA
+    must explain (of the confident ones, those within the Huber threshold), else it is rejected;
+    min_texture_fraction : fraction of textured cells a frame needs to be tracked;
+    local_iterations : BA steps per pass (DROID: 2); final_iterations : global BA steps in
+    finish (0 = none); output_consistency_rel : full-res
+    sensor depth is kept where it agrees with the BA depth within this relative band;
+    output_smooth_rel : the BA depth is upsampled where neighbouring cells agree within this band
+    (not across depth edges); remeasure_px : a refine pass measures the new edges again only
+    where the BA moved their prediction by more than this (median, full-resolution px; DIS
+    errs by ~0.2 px): 0.5 skips 10-12 of ~30 second passes on the 120-frame orbit and
+    hand-held with ATE unchanged (1.22 / 1.41 mm against 1.28 / 1.41 mm re-measuring always);
+    two_view_depth : with the IMU (monocular colour), each keyframe's output depth is the
+    two-view stereo depth from its best partner keyframes, checked against the BA depth like a
+    sensor's, instead of the BA depth alone; covariance_inflation : factor on the output pose
+    covariances (None: COVARIANCE_INFLATION of the scale factor); use_schur :
+    False solves the full BA system instead (the benchmark's baseline)."""
+
+    motion: MotionFilterConfig = field(default_factory=MotionFilterConfig)
+    graph: FrameGraphConfig = field(default_factory=FrameGraphConfig)
+    ba: BAConfig = field(default_factory=BAConfig)
+    depth: DepthPriorConfig = field(default_factory=DepthPriorConfig)
+    window: int = 5
+    active: int = 9
+    refine_passes: int = 1
+    min_inlier_fraction: float = 0.5
+    min_texture_fraction: float = 0.1
+    local_iterations: int = 2
+    final_iterations: int = 4
+    output_consistency_rel: float = 0.03
+    output_smooth_rel: float = 0.05
+    use_schur: bool = True
+    remeasure_px: float = 0.5
+    covariance_inflation: float | None = None
+    two_view_depth: bool = True
+    imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
+
+    @classmethod
+    def fast(cls, **changes) -> "SlamConfig":
+        """The throughput profile: a new keyframe's edges are measured again only where the BA
+        moved their prediction by over 1 px, and it links one co-visible older keyframe instead
+        of two. On the 300-frame small-preset sequences (benchmarks/bench_slam.py) with the depth
+        factor, orbit / hand-held: 5.4-5.6 / 4.7-5.3 keyframes/s against 4.4 / 4.1-4.5 (runs on 2
+        cores, best of two), ATE 1.41 / 1.74 mm against 1.28 / 1.58 mm, scale error 0.25 / 0.43 %
+        against 0.17 / 0.38 %."""
+        return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1), **changes})
+
+
+SLAM_PROFILES = {"accurate": SlamConfig, "fast": SlamConfig.fast}
+"""`mvrope run --slam-profile`: the SlamConfig each profile builds."""
+
+
+@dataclass(frozen=True)
+class TrackingEvent:
+    """frame_index : the frame not integrated; reason : LOST_*; detail : numbers behind it."""
+
+    frame_index: int
+    reason: str
+    detail: str
+
+
+@dataclass(frozen=True)
+class SlamKeyframe:
+    """frame_index, timestamp_s; T_world_cam : (4, 4), world = the first keyframe's camera;
+    depth_m : (H, W) float32 metric depth (m), 0 where invalid; inv_depth_grid : (h, w) BA inverse
+    depth (1/m); covariance_rel : (6, 6) covariance of T_prev_cur in gtsam Pose3 local
+    coordinates [rot (rad), trans (m)] from the global BA's reduced camera system, None for the
+    first keyframe."""
+
+    frame_index: int
+    timestamp_s: float
+    T_world_cam: np.ndarray
+    depth_m: np.ndarray
+    inv_depth_grid: np.ndarray
+    covariance_rel: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class SlamResult:
+    keyframes: tuple[SlamKeyframe, ...]
+    events: tuple[TrackingEvent, ...]
+    n_frames: int
+    timings_s: dict
