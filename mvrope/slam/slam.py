@@ -410,7 +410,8 @@ class DenseSlam(ImuCoupling):
                     covariance, k, self.kfs[k - 1].T_cam_world, kf.T_cam_world)
             out.append(SlamKeyframe(kf.frame_index, kf.timestamp_s, T_world_cam, self._output_depth(kf),
                                     kf.inv_depth.reshape(self.grid.h, self.grid.w).copy(), cov_rel))
-        return SlamResult(tuple(out), tuple(self.events), self._n_frames, dict(self.timings))
+        return SlamResult(tuple(out), tuple(self.events), self._n_frames, dict(self.timings),
+                          self._scale_bound() if self.imu is not None else None)
 
     def _output_depth(self, kf: _Keyframe) -> np.ndarray:
         return output_depth(kf.inv_depth.reshape(self.grid.h, self.grid.w), self.grid, kf.gray.shape, kf.depth_m,

@@ -16,6 +16,7 @@ import numpy as np
 from mvrope.slam.dense_ba import bundle_adjust
 from mvrope.slam.imu_alignment import align_visual_inertial, refine_inertial_only
 from mvrope.slam.imu_preintegration import preintegrate
+from mvrope.slam.imu_scale_bound import imu_scale_bound
 from mvrope.slam.imu_static import static_gyro_bias
 from mvrope.slam.scale_depth import DepthPrior
 from mvrope.slam.scale_imu import GyroTerms, ImuTerms
@@ -25,6 +26,10 @@ logger = logging.getLogger(__name__)
 STILL_FLOW_PX = 0.3
 """With the IMU, frames whose mean flow against the first frame stays below this (full-resolution
 px; DIS on two images of a still camera: sensor noise) extend the still start."""
+
+
+SCALE_BOUND_WARN_REL = 0.01
+"""The run warns when the IMU's scale bound on the trajectory exceeds 1 % (the issue's target)."""
 
 
 class ImuCoupling:
@@ -174,3 +179,18 @@ class ImuCoupling:
                                covariance=False, extra=self._imu_terms(members, [True] * n, True, True))
         self._store(members, result.problem, result.extra)
         self.timings["ba"] += time.perf_counter() - t0
+
+    def _scale_bound(self) -> float | None:
+        """The IMU's Cramer-Rao bound on the metric scale over the keyframes as estimated (the
+        navigation frame is z up), logged; None with fewer than three keyframes."""
+        if len(self.kfs) < 3:
+            return None
+        T_nav_world = np.eye(4)
+        T_nav_world[:3, :3] = self.R_nav_world
+        T_nav_cam = np.stack([T_nav_world @ np.linalg.inv(kf.T_cam_world) for kf in self.kfs])
+        times = np.array([kf.timestamp_s for kf in self.kfs])
+        sigma = imu_scale_bound(times, T_nav_cam, self.T_cam_imu, self.imu, self.imu_noise).sigma_rel
+        log = logger.warning if sigma > SCALE_BOUND_WARN_REL else logger.info
+        log("the IMU fixes the metric scale to %.2f %% at best on this trajectory (Cramer-Rao bound, 1 sigma)%s",
+            100 * sigma, "; more acceleration would pin it better" if sigma > SCALE_BOUND_WARN_REL else "")
+        return float(sigma)

@@ -148,7 +148,14 @@ class SlamKeyframe:
 
 @dataclass(frozen=True)
 class SlamResult:
+    """keyframes; events : frames not integrated; n_frames : frames fed; timings_s : seconds per
+    stage; scale_sigma_rel : with the IMU, the Cramer-Rao bound (1 sigma, relative) of the metric
+    scale the IMU gives on the estimated trajectory with its visual shape taken as exact
+    (mvrope.slam.imu_scale_bound): a floor under the scale's uncertainty, large where the motion
+    hardly accelerates; None without the IMU."""
+
     keyframes: tuple[SlamKeyframe, ...]
     events: tuple[TrackingEvent, ...]
     n_frames: int
     timings_s: dict
+    scale_sigma_rel: float | None = None

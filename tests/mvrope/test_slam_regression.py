@@ -19,6 +19,7 @@ from mvrope.slam.grid import Grid
 from mvrope.slam.scale_depth import depth_prior
 from mvrope.slam.slam import LOST_TEXTURE, ImuInitializationError, run_slam
 from mvrope.slam.imu_preintegration import ImuNoise
+from mvrope.slam.imu_scale_bound import imu_scale_bound
 from mvrope.types import ImuSamples
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
@@ -78,6 +79,7 @@ def result(sequence):
 
 def test_slam_with_depth_factor_meets_the_issue_targets_for_trajectory_scale_and_object_depth(sequence, result):
     kfs = result.keyframes
+    assert result.scale_sigma_rel is None  # the IMU's scale bound: only with the IMU
     idx = [k.frame_index for k in kfs]
     est = np.stack([k.T_world_cam for k in kfs])
     gt = sequence.T_world_cam[idx]
@@ -311,6 +313,10 @@ IMU_ATE_M = 0.03
 """Issue 6: ATE RMSE after SE(3) alignment below 3 cm with the IMU."""
 IMU_FRAMES = 90
 """3 s: the monocular start needs 1.5 s of motion before the visual-inertial alignment."""
+SCALE_BOUND_AGREEMENT = 0.1
+"""The scale bound the SLAM reports (on its estimated trajectory) and the one on the true
+trajectory agree within 10 %: the estimate is millimetres off over decimetres of motion (measured
+1.45 % against 1.44 % on the 300-frame orbit)."""
 IMU_SHORT_SCALE_REL = 0.05
 """On this 3 s arc the IMU sees the scale only through the ease-in and ease-out accelerations
 (~0.1 m/s^2 for 1 s each; a constant-speed orbit's centripetal acceleration is constant in the
@@ -333,6 +339,11 @@ def imu_sequence(imu_sequence_path):
 def test_slam_with_imu_factor_is_metric_from_monocular_colour_and_the_imu(imu_sequence):
     result = run_slam(imu_sequence, scale="imu")
     kfs = result.keyframes
+    idx = [k.frame_index for k in kfs]
+    true_bound = imu_scale_bound(imu_sequence.timestamps_s[idx], imu_sequence.T_world_cam[idx], imu_sequence.T_cam_imu,
+                                 imu_sequence.imu, ImuNoise.from_meta(imu_sequence.meta)).sigma_rel
+    print(f"imu scale bound: {100 * result.scale_sigma_rel:.2f} % on the estimate, {100 * true_bound:.2f} % on the truth")
+    assert abs(result.scale_sigma_rel / true_bound - 1) < SCALE_BOUND_AGREEMENT
     se3, sim3, ratio = metric_errors("imu", imu_sequence, result)
     depth_err, coverage = object_depth_error(imu_sequence, result)
     # not checked against the 1 cm target here: the 3 % scale error of this short arc alone moves
