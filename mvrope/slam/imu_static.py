@@ -54,7 +54,10 @@ def static_gyro_bias(imu: ImuSamples, t0_s: float, t1_s: float, noise: ImuNoise)
     MIN_STILL_S or the readings show motion."""
     if t1_s - t0_s < MIN_STILL_S:
         return None
-    t, gyro, accel = readings_between(imu, t0_s, t1_s)
+    try:
+        t, gyro, accel = readings_between(imu, t0_s, t1_s)
+    except ValueError:  # the IMU does not cover the interval: no still start to use
+        return None
     t, gyro, accel = t[1:-1], gyro[1:-1], accel[1:-1]  # the samples themselves, not the interpolated ends
     if len(gyro) < 10:
         return None

@@ -41,3 +41,4 @@ def test_a_gentle_turn_a_short_interval_or_a_wrong_specific_force_is_not_a_still
     assert static_gyro_bias(still, 0.0, 0.9 * MIN_STILL_S, NOISE) is None
     falling = ImuSamples(still.timestamps_s, still.gyro_rad_s, still.accel_m_s2 * 0.5)
     assert static_gyro_bias(falling, 0.0, 0.99, NOISE) is None
+    assert static_gyro_bias(still, -1.0, 0.9, NOISE) is None  # readings from 0 s only: not covered
