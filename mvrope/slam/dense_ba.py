@@ -41,7 +41,8 @@ class BAConfig:
     """sigma_px : flow noise (grid px) that turns confidence into information c / sigma^2;
     huber : Huber threshold on the whitened residual |r| / sigma; eta : depth damping (1/m^-2 info)
     so cells without measurements stay defined; lm_init : initial LM damping (relative to diag S);
-    ep : absolute pose damping; iterations : GN steps per call."""
+    ep : absolute pose damping; iterations : GN steps per call; edge_chunk : edges evaluated at
+    once (:data:`EDGE_CHUNK`)."""
 
     sigma_px: float = 0.05
     huber: float = 2.0
@@ -49,6 +50,7 @@ class BAConfig:
     lm_init: float = 1e-4
     ep: float = 1e-6
     iterations: int = 4
+    edge_chunk: int = 96
 
 
 @dataclass(frozen=True)
@@ -143,11 +145,47 @@ def _robust_weights(problem: BAProblem, r: np.ndarray, valid: np.ndarray, config
     return c * huber_w / config.sigma_px ** 2, float(np.sum(c * rho))
 
 
-def total_cost(problem: BAProblem, T_cam_world: np.ndarray, inv_depth: np.ndarray, config: BAConfig) -> float:
-    uv, _, _, valid = reproject(problem, T_cam_world, inv_depth)
-    _, cost = _robust_weights(problem, problem.target_uv - uv, valid, config)
+EDGE_CHUNK = BAConfig.edge_chunk
+"""Edges evaluated at once (robust cost, linearisation): a BA holds ~0.75 MB of arrays per edge in
+flight (M = 1200 cells), so a global BA over hundreds of keyframes (thousands of edges) works
+through them in chunks of whole source keyframes; a local BA's ~30 edges are one chunk."""
+
+
+def _edge_chunks(problem: BAProblem, max_edges: int) -> list[np.ndarray]:
+    """Edge index arrays, each holding every edge of its source keyframes and, where a source
+    has fewer, at most ``max_edges`` edges."""
+    counts = np.bincount(problem.ii, minlength=len(problem.inv_depth))
+    groups, current, n = [], [], 0
+    for k in np.flatnonzero(counts):
+        if current and n + counts[k] > max_edges:
+            groups.append(current)
+            current, n = [], 0
+        current.append(k)
+        n += counts[k]
+    if current:
+        groups.append(current)
+    return [np.flatnonzero(np.isin(problem.ii, g)) for g in groups]
+
+
+def _edge_subproblem(problem: BAProblem, edges: np.ndarray) -> BAProblem:
+    return replace(problem, ii=problem.ii[edges], jj=problem.jj[edges], target_uv=problem.target_uv[edges],
+                   weight=problem.weight[edges])
+
+
+def _unary_cost(problem: BAProblem, inv_depth: np.ndarray, config: BAConfig) -> float:
+    """The depth prior's and the stereo terms' cost (no flow edges)."""
     dp = inv_depth - problem.prior_inv_depth
-    return cost + stereo_terms(problem, inv_depth, config)[2] + 0.5 * float(np.sum(problem.prior_info * dp ** 2))
+    return stereo_terms(problem, inv_depth, config)[2] + 0.5 * float(np.sum(problem.prior_info * dp ** 2))
+
+
+def total_cost(problem: BAProblem, T_cam_world: np.ndarray, inv_depth: np.ndarray, config: BAConfig,
+               max_edges: int = EDGE_CHUNK) -> float:
+    cost = 0.0
+    for edges in (_edge_chunks(problem, max_edges) if len(problem.ii) > max_edges else [slice(None)]):
+        sub = problem if isinstance(edges, slice) else _edge_subproblem(problem, edges)
+        uv, _, _, valid = reproject(sub, T_cam_world, inv_depth)
+        cost += _robust_weights(sub, sub.target_uv - uv, valid, config)[1]
+    return cost + _unary_cost(problem, inv_depth, config)
 
 
 def linearize(problem: BAProblem, config: BAConfig) -> Linearization:
@@ -270,6 +308,37 @@ def schur_system(problem: BAProblem, lin: Linearization) -> tuple[np.ndarray, np
     return S, g, couplings
 
 
+def reduced_system(problem: BAProblem, config: BAConfig, max_edges: int = EDGE_CHUNK):
+    """(Linearization, S, g, couplings): :func:`linearize` then :func:`schur_system`, the edges
+    taken in chunks of whole source keyframes (:data:`EDGE_CHUNK`). A depth map's information
+    and coupling come only from its own keyframe's edges (and its unary terms), so each chunk's
+    Schur complement is exact and they add up; the returned Linearization then holds no per-edge
+    couplings (E_src / E_dst / Hpp / gp None), which only the full solve needs."""
+    if len(problem.ii) <= max_edges:
+        lin = linearize(problem, config)
+        return (lin, *schur_system(problem, lin))
+    N, M = problem.inv_depth.shape
+    S = g = C = bd = None
+    cost, couplings, free_index = 0.0, {}, None
+    for n, edges in enumerate(_edge_chunks(problem, max_edges)):
+        sub = _edge_subproblem(problem, edges)
+        lin = linearize(sub, config)
+        S_c, g_c, coup_c = schur_system(sub, lin)
+        sources = set(int(k) for k in sub.ii)
+        if n == 0:  # unary terms are the same in every chunk: keyframes without edges take them from here
+            S, g, C, bd, free_index = S_c, g_c, lin.C.copy(), lin.bd.copy(), lin.free_index
+            couplings = {k: c for k, *c in coup_c}
+            cost = lin.cost
+            continue
+        S, g = S + S_c, g + g_c
+        rows = sorted(sources)
+        C[rows], bd[rows] = lin.C[rows], lin.bd[rows]
+        couplings.update({k: c for k, *c in coup_c if k in sources})
+        cost += lin.cost - _unary_cost(problem, problem.inv_depth, config)
+    light = Linearization(None, None, C, bd, None, None, cost, free_index)
+    return light, S, g, [(k, *couplings[k]) for k in np.flatnonzero(problem.depth_free)]
+
+
 def back_substitute(problem: BAProblem, lin: Linearization, couplings: list, dxi: np.ndarray) -> np.ndarray:
     """dd = Q (b - E^T dxi) for the free depth maps; (N, M)."""
     dd = np.zeros_like(problem.inv_depth)
@@ -378,15 +447,15 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
     S = np.zeros((0, 0))
     cost_last = None
     for _ in range(config.iterations):
-        lin = linearize(problem, config)
         if use_schur:
-            S, g, couplings = schur_system(problem, lin)
+            lin, S, g, couplings = reduced_system(problem, config, config.edge_chunk)
             S, g, lin_cost = _with_extra(S, g, lin.cost, problem, lin, extra)
         else:
+            lin = linearize(problem, config)
             lin_cost = lin.cost
         cost0 = lin_cost if cost0 is None else cost0
         cost_last = lin_cost if cost_last is None else cost_last
-        F6 = len(lin.gp)
+        F6 = 6 * int(problem.pose_free.sum())
         for _try in range(4):
             if use_schur:
                 step = _cholesky_solve(_damped(S, lm, config.ep), g) if len(g) else g
@@ -395,7 +464,7 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
             else:
                 dxi, dd = solve_full(problem, lin, lm, config.ep)
             candidate = apply_step(problem, dxi, dd)
-            new_cost = total_cost(candidate, candidate.T_cam_world, candidate.inv_depth, config)
+            new_cost = total_cost(candidate, candidate.T_cam_world, candidate.inv_depth, config, config.edge_chunk)
             extra_candidate = None
             if extra is not None:
                 extra_candidate = extra.retract(step[F6:])
@@ -415,10 +484,9 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
             cost_last = cost0 = total_cost(problem, problem.T_cam_world, problem.inv_depth, config) + (
                 extra.error(problem.T_cam_world) if extra is not None else 0.0)
         return BAResult(problem, float(cost0), float(cost_last), None, accepted, extra)
-    lin = linearize(problem, config)
-    S, g, _ = schur_system(problem, lin)
+    lin, S, g, _ = reduced_system(problem, config, config.edge_chunk)
     S, _, cost_final = _with_extra(S, g, lin.cost, problem, lin, extra)
-    F6 = len(lin.gp)
+    F6 = 6 * int(problem.pose_free.sum())
     cov = np.linalg.inv(_damped(S, 0.0, config.ep))[:F6, :F6] if len(S) else S
     return BAResult(problem, float(cost0 if cost0 is not None else cost_final), float(cost_final), cov, accepted,
                     extra)

@@ -2,6 +2,8 @@
 the full solve, recovery of perturbed poses from exact flow, the depth factor's scale, the
 relative-pose covariance, and the depth prior's pooling."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -134,6 +136,26 @@ def test_bundle_adjustment_without_covariance_takes_the_same_steps_and_reports_t
     # the accepted step's cost and the final linearisation's cost are the same formula at the same state
     assert fast.cost_final == pytest.approx(full.cost_final, rel=1e-12)
     assert fast.cost_initial == full.cost_initial
+
+
+CHUNK_REL = 1e-9
+"""Chunked and whole assembly add the same terms in another order: equal to rounding, amplified by
+the solve's conditioning (~1e6 with the strong depth prior)."""
+
+
+@pytest.mark.parametrize("edge_chunk", [1, 4, 7])
+def test_bundle_adjustment_in_edge_chunks_takes_the_same_steps_as_all_edges_at_once(edge_chunk):
+    rng = np.random.default_rng(5)
+    prob, _, _ = scene_problem(rng, n=5)  # 20 edges, 4 per source keyframe
+    prob = dataclasses.replace(prob, prior_info=np.where(np.arange(prob.grid.n) % 3 == 0, 1e6, 0.0)[None].repeat(5, 0),
+                               depth_free=np.array([True, True, False, True, True]))
+    whole = bundle_adjust(prob, BAConfig(iterations=3))
+    chunked = bundle_adjust(prob, BAConfig(iterations=3, edge_chunk=edge_chunk))
+    assert chunked.iterations == whole.iterations
+    assert np.abs(chunked.problem.T_cam_world - whole.problem.T_cam_world).max() < CHUNK_REL
+    assert np.abs(chunked.problem.inv_depth - whole.problem.inv_depth).max() < CHUNK_REL
+    assert chunked.cost_final == pytest.approx(whole.cost_final, rel=CHUNK_REL)
+    assert np.abs(chunked.pose_covariance - whole.pose_covariance).max() < CHUNK_REL * np.abs(whole.pose_covariance).max()
 
 
 def test_depth_factor_fixes_metric_scale_that_flow_alone_leaves_free():
