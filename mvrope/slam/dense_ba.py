@@ -167,9 +167,13 @@ def _edge_chunks(problem: BAProblem, max_edges: int) -> list[np.ndarray]:
     return [np.flatnonzero(np.isin(problem.ii, g)) for g in groups]
 
 
-def _edge_subproblem(problem: BAProblem, edges: np.ndarray) -> BAProblem:
-    return replace(problem, ii=problem.ii[edges], jj=problem.jj[edges], target_uv=problem.target_uv[edges],
-                   weight=problem.weight[edges])
+def _edge_subproblems(problem: BAProblem, max_edges: int) -> list[BAProblem]:
+    """The problem itself when it has at most ``max_edges`` edges, else one copy per edge chunk
+    (:func:`_edge_chunks`) with the same keyframes."""
+    if len(problem.ii) <= max_edges:
+        return [problem]
+    return [replace(problem, ii=problem.ii[e], jj=problem.jj[e], target_uv=problem.target_uv[e],
+                    weight=problem.weight[e]) for e in _edge_chunks(problem, max_edges)]
 
 
 def _unary_cost(problem: BAProblem, inv_depth: np.ndarray, config: BAConfig) -> float:
@@ -181,8 +185,7 @@ def _unary_cost(problem: BAProblem, inv_depth: np.ndarray, config: BAConfig) -> 
 def total_cost(problem: BAProblem, T_cam_world: np.ndarray, inv_depth: np.ndarray, config: BAConfig,
                max_edges: int = EDGE_CHUNK) -> float:
     cost = 0.0
-    for edges in (_edge_chunks(problem, max_edges) if len(problem.ii) > max_edges else [slice(None)]):
-        sub = problem if isinstance(edges, slice) else _edge_subproblem(problem, edges)
+    for sub in _edge_subproblems(problem, max_edges):
         uv, _, _, valid = reproject(sub, T_cam_world, inv_depth)
         cost += _robust_weights(sub, sub.target_uv - uv, valid, config)[1]
     return cost + _unary_cost(problem, inv_depth, config)
@@ -314,27 +317,26 @@ def reduced_system(problem: BAProblem, config: BAConfig, max_edges: int = EDGE_C
     and coupling come only from its own keyframe's edges (and its unary terms), so each chunk's
     Schur complement is exact and they add up; the returned Linearization then holds no per-edge
     couplings (E_src / E_dst / Hpp / gp None), which only the full solve needs."""
-    if len(problem.ii) <= max_edges:
+    subs = _edge_subproblems(problem, max_edges)
+    if len(subs) == 1:
         lin = linearize(problem, config)
         return (lin, *schur_system(problem, lin))
-    N, M = problem.inv_depth.shape
-    S = g = C = bd = None
-    cost, couplings, free_index = 0.0, {}, None
-    for n, edges in enumerate(_edge_chunks(problem, max_edges)):
-        sub = _edge_subproblem(problem, edges)
+    unary = _unary_cost(problem, problem.inv_depth, config)  # in every chunk's cost: counted once
+    S = g = C = bd = free_index = None
+    cost, couplings = 0.0, {}
+    for n, sub in enumerate(subs):
         lin = linearize(sub, config)
         S_c, g_c, coup_c = schur_system(sub, lin)
-        sources = set(int(k) for k in sub.ii)
         if n == 0:  # unary terms are the same in every chunk: keyframes without edges take them from here
             S, g, C, bd, free_index = S_c, g_c, lin.C.copy(), lin.bd.copy(), lin.free_index
             couplings = {k: c for k, *c in coup_c}
             cost = lin.cost
             continue
+        sources = sorted(set(int(k) for k in sub.ii))
         S, g = S + S_c, g + g_c
-        rows = sorted(sources)
-        C[rows], bd[rows] = lin.C[rows], lin.bd[rows]
+        C[sources], bd[sources] = lin.C[sources], lin.bd[sources]
         couplings.update({k: c for k, *c in coup_c if k in sources})
-        cost += lin.cost - _unary_cost(problem, problem.inv_depth, config)
+        cost += lin.cost - unary
     light = Linearization(None, None, C, bd, None, None, cost, free_index)
     return light, S, g, [(k, *couplings[k]) for k in np.flatnonzero(problem.depth_free)]
 

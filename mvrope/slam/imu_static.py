@@ -47,6 +47,11 @@ class StaticGyroBias:
     t0_s: float
     t1_s: float
 
+    def sigma_after(self, elapsed_s: float, gyro_random_walk: float) -> float:
+        """Std (rad/s) of the bias ``elapsed_s`` after the estimate: its error and the random walk
+        (rad/s^2/sqrt(Hz)) since."""
+        return math.hypot(self.sigma_rad_s, gyro_random_walk * math.sqrt(max(elapsed_s, 0.0)))
+
 
 def static_gyro_bias(imu: ImuSamples, t0_s: float, t1_s: float, noise: ImuNoise) -> StaticGyroBias | None:
     """The gyroscope bias over the still part of [t0_s, t1_s] (module docstring): the interval

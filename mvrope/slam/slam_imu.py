@@ -6,7 +6,6 @@ visual-inertial BAs (see :mod:`mvrope.slam.slam`)."""
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import replace
 
@@ -73,7 +72,7 @@ class ImuCoupling:
         still, prior_mean, prior_sigma = self.static_gyro_bias, None, None
         if still is not None:  # the still start's bias, its error and the random walk since
             prior_mean = still.gyro_bias_rad_s
-            prior_sigma = math.hypot(still.sigma_rad_s, self.imu_noise.gyro_random_walk * math.sqrt(max(span, 1.0)))
+            prior_sigma = still.sigma_after(max(span, 1.0), self.imu_noise.gyro_random_walk)  # as bias_sigmas(span)
         return ImuTerms(self.T_cam_imu, self.R_nav_world, pims, np.stack([self.kfs[k].velocity for k in members]),
                         np.stack([self.kfs[k].bias for k in members]), np.asarray(state_free, dtype=bool),
                         gravity_free, self.imu_noise, 0 if bias_prior else None, span, prior_mean, prior_sigma)
@@ -87,7 +86,7 @@ class ImuCoupling:
         _, gyro_sigma = self.imu_noise.bias_sigmas(t1_s - self.kfs[0].timestamp_s if self.kfs else 0.0)
         if still is not None:  # the still start's bias, its error and the random walk since
             bias = np.r_[np.zeros(3), still.gyro_bias_rad_s]
-            gyro_sigma = math.hypot(still.sigma_rad_s, self.imu_noise.gyro_random_walk * math.sqrt(max(t1_s - still.t1_s, 0.0)))
+            gyro_sigma = still.sigma_after(t1_s - still.t1_s, self.imu_noise.gyro_random_walk)
         pim = preintegrate(self.imu, t0_s, t1_s, self.imu_noise, bias)
         dt = t1_s - t0_s
         cov = pim.preintMeasCov()[:3, :3] + np.eye(3) * (gyro_sigma * dt) ** 2
