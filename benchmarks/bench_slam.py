@@ -9,7 +9,8 @@ EuRoC-noise IMU), then prints per sequence:
   * ATE RMSE after SE(3) alignment, scale error (Sim(3) scale), median object depth error;
   * with the IMU, the Cramer-Rao bound of the scale on the SLAM's keyframes (exact visual shape,
     and with white visual noise) and the IMU-only efficient estimate's error from the true poses;
-  * with the depth factor, the same for the fast profile (SlamConfig.fast(): fewer flow edges);
+  * with the depth factor, the same for the fast profile (SlamConfig.fast(): fewer flow edges)
+    and without the global BA's loop edges (frame_graph.loop_edges);
   * throughput in keyframes/s and frames/s, next to the baseline: the same SLAM whose BA solves
     the full system without the Schur complement (--no-baseline to skip it);
   * Open3D on the same colour, sensor depth and intrinsics, when open3d is importable: its RGB-D
@@ -17,7 +18,7 @@ EuRoC-noise IMU), then prints per sequence:
     TSDF model): ATE and scale error over all frames, ATE over the SLAM's keyframe frames, and
     frames/s (a benchmark-only extra, not a project dependency: bash scripts/setup.sh --bench).
 
-    PYTHONPATH=. python benchmarks/bench_slam.py [--frames 300] [--trajectories orbit handheld]
+    PYTHONPATH=. python benchmarks/bench_slam.py [--frames 300] [--trajectories orbit handheld circle]
         [--scales depth stereo imu] [--no-baseline]
 """
 
@@ -38,6 +39,7 @@ import numpy as np
 from mvrope.eval.trajectory_metrics import trajectory_metrics
 from mvrope.io.readers import read_sequence
 from mvrope.slam.flow import DisFlowEstimator, endpoint_errors, flow_from_depth, induced_flow
+from mvrope.slam.frame_graph import FrameGraphConfig
 from mvrope.slam.grid import Grid
 from mvrope.slam.imu_preintegration import ImuNoise
 from mvrope.slam.imu_scale_bound import bound_from_system, imu_scale_bound, linearised_scale_step, scale_system
@@ -50,11 +52,17 @@ from sim.sensors import StructuredLightParams
 CONFIDENT = 0.5
 
 
+CIRCLE = {"trajectory": "orbit", "sweep_deg": 360.0, "ease_s": 0.5}
+"""--trajectories circle: the preset's orbit swept a full turn, so its end sees its start (a loop)."""
+
+
 def scene_config(frames: int, trajectory: str, seed: int, scale: str = "depth"):
-    """The small preset at 320x240 with the sensors of one scale factor."""
+    """The small preset at 320x240 with the sensors of one scale factor; trajectory orbit,
+    handheld or circle (CIRCLE)."""
     d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
     d["frames"], d["seed"] = frames, seed
-    d["camera"].update(width=320, height=240, trajectory=trajectory)
+    d["camera"].update(width=320, height=240, **(CIRCLE if trajectory == "circle" else {"trajectory": trajectory}))
+    trajectory = d["camera"]["trajectory"]
     if trajectory != "orbit":
         for key in ("radius_m", "height_m", "sweep_deg"):
             d["camera"].pop(key)
@@ -113,7 +121,7 @@ def slam_report(seq, name: str, config: SlamConfig, scale: str = "depth"):
           f"scale error {100 * abs(sim3.scale - 1):.3f} %, object depth median {1000 * np.median(errs):.2f} mm "
           f"(full-res output), {1000 * np.median(grid_errs):.2f} mm (BA 1/8 map); "
           f"{len(kfs) / wall:.2f} keyframes/s, {len(seq) / wall:.1f} frames/s ({wall:.1f} s; {tm}); "
-          f"tracking events {len(result.events)}")
+          f"tracking events {len(result.events)}, loop edges {len(result.loop_edges)}")
     return idx, wall
 
 
@@ -254,7 +262,8 @@ def open3d_report(seq, slam_frames: list[int]):
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--frames", type=int, default=300)
-    p.add_argument("--trajectories", nargs="+", default=["orbit", "handheld"])
+    p.add_argument("--trajectories", nargs="+", default=["orbit", "handheld"], choices=["orbit", "handheld", "circle"],
+                   help="circle: the orbit swept 360 deg (0.5 s ease), a loop")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scales", nargs="+", default=["depth", "stereo", "imu"], help="scale factors to run")
     p.add_argument("--no-baseline", action="store_true", help="skip the SLAM without the Schur complement")
@@ -271,6 +280,8 @@ def main():
                 flow_report(seq, 6, True)
                 kf_frames, wall = slam_report(seq, "SLAM, depth factor (Schur complement)", SlamConfig())
                 slam_report(seq, "SLAM, depth factor, fast profile (SlamConfig.fast())", SlamConfig.fast())
+                slam_report(seq, "SLAM, depth factor, no loop edges (FrameGraphConfig(loop_thresh=None))",
+                            SlamConfig(graph=FrameGraphConfig(loop_thresh=None)))
                 if not args.no_baseline:
                     _, wall_full = slam_report(seq, "baseline (full sparse solve, no Schur)", SlamConfig(use_schur=False))
                     print(f"  speed-up of the Schur complement: {wall_full / wall:.2f}x end to end")

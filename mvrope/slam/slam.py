@@ -6,7 +6,9 @@ motion-only BA for its initial pose, its inverse depth from the sensor prior (ho
 the previous keyframe's map), flow edges to its neighbours and co-visible keyframes
 (:mod:`mvrope.slam.frame_graph`), each measured by DIS around the flow the current estimate
 predicts, then a local dense BA over the window (:mod:`mvrope.slam.dense_ba`). A keyframe whose
-edges the BA cannot explain is dropped and reported. :meth:`DenseSlam.finish` runs a global BA
+edges the BA cannot explain is dropped and reported. :meth:`DenseSlam.finish` first links the
+keyframes whose views overlap but that the window never linked (loop edges, as DROID-SLAM's
+backend rebuilds its graph: :func:`mvrope.slam.frame_graph.loop_edges`), then runs a global BA
 over all keyframes and edges and returns poses, metric depth and pose covariances.
 
 With the IMU as the scale factor the SLAM starts monocular (scale pinned loosely by a weak
@@ -31,7 +33,7 @@ import numpy as np
 from mvrope.slam.dense_ba import BAProblem, bundle_adjust, reproject
 from mvrope.slam.flow import DisFlowEstimator, FlowEstimator, induced_flow, pixel_confidence, pool_flow, \
     texture_weight, to_gray
-from mvrope.slam.frame_graph import frame_distance, new_keyframe_neighbours
+from mvrope.slam.frame_graph import distance_matrix, frame_distance, loop_edges, new_keyframe_neighbours
 from mvrope.slam.grid import Grid
 from mvrope.slam.imu_preintegration import ImuNoise
 from mvrope.slam.imu_static import StaticGyroBias
@@ -111,6 +113,7 @@ class DenseSlam(ImuCoupling):
         self.static_gyro_bias: StaticGyroBias | None = None
         self._n_frames = 0
         self.passes_skipped = 0
+        self.loop_edges: list[tuple[int, int]] = []
         self.timings = {"flow": 0.0, "stereo": 0.0, "ba": 0.0, "track": 0.0, "final_ba": 0.0, "imu": 0.0}
 
     @property
@@ -386,6 +389,7 @@ class DenseSlam(ImuCoupling):
                 f"the IMU never aligned with the visual trajectory ({n} keyframes over {span:.1f} s"
                 f"{'; last try: ' + self._imu_reason if self._imu_reason else ''}): no metric scale")
         if n >= 2:
+            self._add_loop_edges()
             problem = self._problem(members, set(range(1, n)))
             terms = self._imu_terms(members, [True] * n, True, True)
             result = bundle_adjust(problem, replace(self.config.ba, iterations=self.config.final_iterations),
@@ -410,8 +414,22 @@ class DenseSlam(ImuCoupling):
                     covariance, k, self.kfs[k - 1].T_cam_world, kf.T_cam_world)
             out.append(SlamKeyframe(kf.frame_index, kf.timestamp_s, T_world_cam, self._output_depth(kf),
                                     kf.inv_depth.reshape(self.grid.h, self.grid.w).copy(), cov_rel))
+        loops = tuple((self.kfs[a].frame_index, self.kfs[b].frame_index) for a, b in self.loop_edges)
         return SlamResult(tuple(out), tuple(self.events), self._n_frames, dict(self.timings),
-                          self._scale_bound() if self.imu is not None else None)
+                          self._scale_bound() if self.imu is not None else None, loops)
+
+    def _add_loop_edges(self):
+        """Flow edges between keyframes the window never linked whose views overlap again
+        (:func:`mvrope.slam.frame_graph.loop_edges`), measured around the current estimate."""
+        pairs = loop_edges(distance_matrix(self.grid, np.stack([k.inv_depth for k in self.kfs]),
+                                           np.stack([k.T_cam_world for k in self.kfs])),
+                           set(self.edges), self.config.graph)
+        for a, b in pairs:
+            self._measure_edges(b, a)
+        self.loop_edges = pairs
+        if pairs:
+            logger.info("global BA: %d loop edges, e.g. keyframes %s", len(pairs),
+                        ", ".join(f"{self.kfs[a].frame_index}-{self.kfs[b].frame_index}" for a, b in pairs[:5]))
 
     def _output_depth(self, kf: _Keyframe) -> np.ndarray:
         return output_depth(kf.inv_depth.reshape(self.grid.h, self.grid.w), self.grid, kf.gray.shape, kf.depth_m,

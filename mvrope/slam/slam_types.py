@@ -152,10 +152,12 @@ class SlamResult:
     stage; scale_sigma_rel : with the IMU, the Cramer-Rao bound (1 sigma, relative) of the metric
     scale the IMU gives on the estimated trajectory with its visual shape taken as exact
     (mvrope.slam.imu_scale_bound): a floor under the scale's uncertainty, large where the motion
-    hardly accelerates; None without the IMU."""
+    hardly accelerates; None without the IMU; loop_edges : (later, earlier) frame indices of the
+    keyframe pairs the global BA linked beyond the local window (frame_graph.loop_edges)."""
 
     keyframes: tuple[SlamKeyframe, ...]
     events: tuple[TrackingEvent, ...]
     n_frames: int
     timings_s: dict
     scale_sigma_rel: float | None = None
+    loop_edges: tuple[tuple[int, int], ...] = ()

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from mvrope.slam.frame_graph import INVALID_DISTANCE, FrameGraphConfig, frame_distance, new_keyframe_neighbours
+from mvrope.slam.frame_graph import (INVALID_DISTANCE, FrameGraphConfig, distance_matrix, frame_distance, loop_edges,
+                                     new_keyframe_neighbours)
 from mvrope.slam.grid import Grid
 from mvrope.slam.keyframes import MotionFilterConfig, motion_decision
 from mvrope.types import Intrinsics
@@ -52,3 +53,45 @@ def test_new_keyframe_links_its_predecessors_and_the_nearest_coviewing_older_key
     cfg = FrameGraphConfig(radius=2, thresh=6.0, max_proximity=2)
     distances = {0: 3.0, 1: 7.0, 2: 5.0, 3: 1.0, 4: 1.0}
     assert new_keyframe_neighbours(5, [0, 1, 2, 3, 4], distances, cfg) == [3, 4, 0, 2]
+
+
+def test_distance_matrix_is_the_symmetric_mean_flow_of_shifted_views_of_a_wall():
+    g = Grid.from_intrinsics(INTR)
+    n = 5
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, 0, 3] = -0.01 * np.arange(n)  # camera k sits k cm to the right: a 1 m wall shifts fx' * 0.01 per cm
+    D = distance_matrix(g, np.ones((n, g.n)), T)
+    k = np.arange(n)
+    assert np.allclose(D, g.fx * 0.01 * np.abs(k[:, None] - k[None, :]))
+    T[4, 2, 3] = -5.0  # the wall behind camera 4: no overlap, in both directions
+    D = distance_matrix(g, np.ones((n, g.n)), T)
+    assert np.all(D[4, :4] == INVALID_DISTANCE) and np.all(D[:4, 4] == INVALID_DISTANCE)
+
+
+def loop_distances(n: int, step_px: float = 2.0) -> np.ndarray:
+    """Keyframes around a circle: distance step_px per keyframe apart, the long way or the short way."""
+    k = np.arange(n)
+    gap = np.abs(k[:, None] - k[None, :])
+    return step_px * np.minimum(gap, n - gap)
+
+
+def test_loop_edges_close_the_circle_with_the_nearest_pair_and_suppress_its_neighbours():
+    D = loop_distances(20)
+    window = {(i, i - d) for i in range(20) for d in (1, 2) if i - d >= 0}  # the front-end's edges
+    cfg = FrameGraphConfig(radius=2, loop_thresh=5.0, loop_nms=3)
+    # candidates under 5 px beyond the radius: (18, 0) and (19, 1) at 4 px, (19, 0) at 2 px
+    assert loop_edges(D, window, cfg) == [(19, 0)]  # its NMS radius min(19 - 2, 3) covers the other two
+    assert loop_edges(D, window, FrameGraphConfig(radius=2, loop_thresh=5.0, loop_nms=0)) == [(19, 0), (18, 0), (19, 1)]
+    assert loop_edges(D, window | {(0, 19)}, cfg) == []  # an existing edge, in either order, suppresses too
+    assert loop_edges(D, window, FrameGraphConfig(loop_thresh=None)) == []
+    capped = FrameGraphConfig(radius=2, loop_thresh=5.0, loop_nms=0, loop_max_per_keyframe=0.1)
+    assert loop_edges(D, window, capped) == [(19, 0), (18, 0)]  # at most 0.1 * 20
+
+
+def test_loop_edges_skip_pairs_within_the_radius_and_those_that_do_not_overlap():
+    D = np.full((6, 6), INVALID_DISTANCE)
+    np.fill_diagonal(D, 0.0)
+    D[2, 0] = D[0, 2] = 1.0   # within radius 2: the front-end's business
+    D[5, 1] = D[1, 5] = 3.0
+    cfg = FrameGraphConfig(radius=2, loop_thresh=11.0)
+    assert loop_edges(D, set(), cfg) == [(5, 1)]

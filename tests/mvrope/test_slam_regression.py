@@ -45,12 +45,12 @@ SENSORS = {"depth": {"depth": "structure"}, "stereo": {"depth": "ideal", "stereo
 """The sensors each scale factor reads: structure-like depth, a 12 cm stereo pair, an EuRoC IMU."""
 
 
-def small_scene(frames=FRAMES, sweep=SWEEP_DEG, seed=0, trajectory="orbit", scale="depth"):
+def small_scene(frames=FRAMES, sweep=SWEEP_DEG, seed=0, trajectory="orbit", scale="depth", **camera):
     """The small preset at 320x240; sweep (deg) for the orbit, None keeps the preset's; the
-    hand-held path keeps its own radius, height and sweep."""
+    hand-held path keeps its own radius, height and sweep; ``camera``: more [camera] keys."""
     d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
     d["frames"], d["seed"] = frames, seed
-    d["camera"].update(width=320, height=240, trajectory=trajectory)
+    d["camera"].update(width=320, height=240, trajectory=trajectory, **camera)
     if sweep is not None:
         d["camera"]["sweep_deg"] = sweep
     if trajectory != "orbit":
@@ -122,6 +122,25 @@ def test_the_fast_profile_also_meets_the_issue_targets_for_trajectory_and_scale(
     print(f"fast profile: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, "
           f"scale error {100 * abs(sim3.scale - 1):.3f} %")
     assert se3.ate_rmse_m < ATE_M and abs(sim3.scale - 1) < SCALE_REL
+
+
+LOOP_ATE_M = 0.003
+"""A full circle (the small preset's orbit swept 360 deg in 300 frames, 0.5 s ease) with the depth
+factor: the global BA's loop edges join the last keyframes to the first. Measured 2.1 mm ATE with
+them and 6.0 mm without (the window's drift over the circle), so this bound fails without them."""
+
+
+def test_global_ba_closes_a_full_circle_with_loop_edges(tmp_path):
+    generate_sequence(small_scene(frames=300, sweep=360.0, ease_s=0.5), tmp_path / "seq")
+    seq = read_sequence(tmp_path / "seq")
+    result = run_slam(seq)
+    idx = [k.frame_index for k in result.keyframes]
+    se3 = trajectory_metrics(seq.T_world_cam[idx], np.stack([k.T_world_cam for k in result.keyframes]), "se3")
+    closing = [(a, b) for a, b in result.loop_edges if a - b > 250]  # ~300 deg apart: across the start
+    print(f"full circle: {len(idx)} keyframes, {len(result.loop_edges)} loop edges ({len(closing)} across the "
+          f"start), ATE {1000 * se3.ate_rmse_m:.2f} mm")
+    assert closing and not result.events
+    assert se3.ate_rmse_m < LOOP_ATE_M
 
 
 def test_keyframe_relative_covariances_are_symmetric_positive_definite_except_the_first(result):
