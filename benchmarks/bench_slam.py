@@ -283,7 +283,12 @@ def main():
                 slam_report(seq, "SLAM, depth factor, no loop edges (FrameGraphConfig(loop_thresh=None))",
                             SlamConfig(graph=FrameGraphConfig(loop_thresh=None)))
                 if not args.no_baseline:
-                    _, wall_full = slam_report(seq, "baseline (full sparse solve, no Schur)", SlamConfig(use_schur=False))
+                    # the full solve damps the depths too, so its steps differ and it takes more of them to
+                    # the final BA's pose tolerance: both get 4 global steps, which the Schur run takes here
+                    fixed = dict(final_iterations=4, final_pose_tol=0.0)
+                    _, wall = slam_report(seq, "SLAM, depth factor, 4 global BA steps", SlamConfig(**fixed))
+                    _, wall_full = slam_report(seq, "baseline (full sparse solve, no Schur, 4 global BA steps)",
+                                               SlamConfig(use_schur=False, **fixed))
                     print(f"  speed-up of the Schur complement: {wall_full / wall:.2f}x end to end")
                 open3d_report(seq, kf_frames)
             if "stereo" in args.scales:

@@ -41,8 +41,10 @@ class BAConfig:
     """sigma_px : flow noise (grid px) that turns confidence into information c / sigma^2;
     huber : Huber threshold on the whitened residual |r| / sigma; eta : depth damping (1/m^-2 info)
     so cells without measurements stay defined; lm_init : initial LM damping (relative to diag S);
-    ep : absolute pose damping; iterations : GN steps per call; edge_chunk : edges evaluated at
-    once (:data:`EDGE_CHUNK`)."""
+    ep : absolute pose damping; iterations : GN steps per call, at most; pose_tol : stop early
+    once an accepted step moves no pose by more than this (largest component of the step, m and
+    rad; 0: always take ``iterations`` steps); edge_chunk : edges evaluated at once
+    (:data:`EDGE_CHUNK`)."""
 
     sigma_px: float = 0.05
     huber: float = 2.0
@@ -50,6 +52,7 @@ class BAConfig:
     lm_init: float = 1e-4
     ep: float = 1e-6
     iterations: int = 4
+    pose_tol: float = 0.0
     edge_chunk: int = 96
 
 
@@ -480,6 +483,10 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
                 break
             lm *= 10
         else:
+            break
+        largest = float(np.abs(dxi).max()) if len(dxi) else 0.0
+        logger.debug("BA step %d: cost %.6g -> %.6g, largest pose step %.3g", accepted, lin_cost, cost_last, largest)
+        if largest < config.pose_tol:
             break
     if not covariance:
         if cost_last is None:

@@ -379,7 +379,6 @@ class DenseSlam(ImuCoupling):
 
     def finish(self) -> SlamResult:
         """Global BA over all keyframes (the first fixed) and the keyframes with covariances."""
-        t0 = time.perf_counter()
         n = len(self.kfs)
         members = list(range(n))
         covariance = None
@@ -388,13 +387,17 @@ class DenseSlam(ImuCoupling):
             raise ImuInitializationError(
                 f"the IMU never aligned with the visual trajectory ({n} keyframes over {span:.1f} s"
                 f"{'; last try: ' + self._imu_reason if self._imu_reason else ''}): no metric scale")
+        t0 = time.perf_counter()
         if n >= 2:
-            self._add_loop_edges()
+            self._add_loop_edges()  # its flows count under "flow"
+            t0 = time.perf_counter()
             problem = self._problem(members, set(range(1, n)))
             terms = self._imu_terms(members, [True] * n, True, True)
-            result = bundle_adjust(problem, replace(self.config.ba, iterations=self.config.final_iterations),
+            result = bundle_adjust(problem, replace(self.config.ba, iterations=self.config.final_iterations,
+                                                pose_tol=self.config.final_pose_tol),
                                    self.config.use_schur, extra=terms)
             self._store(members, result.problem, result.extra)
+            logger.info("global BA: %d steps over %d keyframes and %d edges", result.iterations, n, len(problem.ii))
             covariance = result.pose_covariance  # free poses 1..n-1, (v, w) of T_cam_world
         self.timings["final_ba"] += time.perf_counter() - t0
         if self.imu is not None and self.config.two_view_depth:

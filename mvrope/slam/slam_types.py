@@ -74,7 +74,10 @@ class SlamConfig:
     must explain (of the confident ones, those within the Huber threshold), else it is rejected;
     min_texture_fraction : fraction of textured cells a frame needs to be tracked;
     local_iterations : BA steps per pass (DROID: 2); final_iterations : global BA steps in
-    finish (0 = none); output_consistency_rel : full-res
+    finish, at most (0 = none); final_pose_tol : the global BA stops once a step moves no pose
+    by more than this (m, rad): with the depth or stereo factor it gets there in 4 steps (the
+    300-frame orbit: 1.7e-5 at the 4th), with the IMU in ~12 (the scale direction is flat: a
+    full circle's scale moved -0.98 -> -0.71 % from step 4 to 12); output_consistency_rel : full-res
     sensor depth is kept where it agrees with the BA depth within this relative band;
     output_smooth_rel : the BA depth is upsampled where neighbouring cells agree within this band
     (not across depth edges); remeasure_px : a refine pass measures the new edges again only
@@ -97,7 +100,8 @@ class SlamConfig:
     min_inlier_fraction: float = 0.5
     min_texture_fraction: float = 0.1
     local_iterations: int = 2
-    final_iterations: int = 4
+    final_iterations: int = 16
+    final_pose_tol: float = 2e-5
     output_consistency_rel: float = 0.03
     output_smooth_rel: float = 0.05
     use_schur: bool = True
@@ -109,12 +113,14 @@ class SlamConfig:
     @classmethod
     def fast(cls, **changes) -> "SlamConfig":
         """The throughput profile: a new keyframe's edges are measured again only where the BA
-        moved their prediction by over 1 px, and it links one co-visible older keyframe instead
-        of two. On the 300-frame small-preset sequences (benchmarks/bench_slam.py) with the depth
-        factor, orbit / hand-held: 5.4-5.6 / 4.7-5.3 keyframes/s against 4.4 / 4.1-4.5 (runs on 2
-        cores, best of two), ATE 1.41 / 1.74 mm against 1.28 / 1.58 mm, scale error 0.25 / 0.43 %
-        against 0.17 / 0.38 %."""
-        return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1), **changes})
+        moved their prediction by over 1 px, it links one co-visible older keyframe instead of
+        two, and the global BA adds no loop edges (frame_graph.loop_edges: ~1.2 s of flow and BA
+        per 300 frames here). Measured on the 300-frame small-preset sequences
+        (benchmarks/bench_slam.py, depth factor, orbit / hand-held, 2 cores, same run): 5.2 / 6.4
+        keyframes/s against 4.1 / 4.4 for the default, ATE 1.41 / 1.74 mm against 1.00 / 1.04 mm,
+        scale error 0.25 / 0.43 % against 0.06 / 0.21 %. Around a full circle, where loop edges
+        matter most, the default without them drifts to 6.0 mm ATE against 2.1 mm with them."""
+        return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1, loop_thresh=None), **changes})
 
 
 SLAM_PROFILES = {"accurate": SlamConfig, "fast": SlamConfig.fast}

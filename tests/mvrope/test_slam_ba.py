@@ -138,6 +138,23 @@ def test_bundle_adjustment_without_covariance_takes_the_same_steps_and_reports_t
     assert fast.cost_initial == full.cost_initial
 
 
+POSE_TOL = 1e-6
+"""Largest pose step component (m, rad) at which the test's BA stops: ~100x above the exact-flow
+problem's rounding floor, reached after a few Gauss-Newton steps."""
+
+
+def test_bundle_adjustment_stops_once_no_pose_moves_more_than_the_tolerance():
+    rng = np.random.default_rng(3)
+    prob, _, _ = scene_problem(rng, n=4)
+    early = bundle_adjust(prob, BAConfig(iterations=20, pose_tol=POSE_TOL), covariance=False)
+    assert 1 < early.iterations < 20
+    same = bundle_adjust(prob, BAConfig(iterations=early.iterations), covariance=False)
+    assert np.array_equal(same.problem.T_cam_world, early.problem.T_cam_world)  # the same steps, then a stop
+    further = bundle_adjust(prob, BAConfig(iterations=early.iterations + 1), covariance=False)
+    assert np.abs(further.problem.T_cam_world - early.problem.T_cam_world).max() < POSE_TOL  # converged
+    assert bundle_adjust(prob, BAConfig(iterations=6), covariance=False).iterations == 6  # 0: no early stop
+
+
 CHUNK_REL = 1e-9
 """Chunked and whole assembly add the same terms in another order: equal to rounding, amplified by
 the solve's conditioning (~1e6 with the strong depth prior)."""
