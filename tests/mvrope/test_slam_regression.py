@@ -60,6 +60,13 @@ def small_scene(frames=FRAMES, sweep=SWEEP_DEG, seed=0, trajectory="orbit", scal
     return scene_config_from_dict(d)
 
 
+def trajectory_errors(sequence, result):
+    """(SE(3)-aligned, Sim(3)-aligned) trajectory metrics of a SLAM result's keyframes."""
+    idx = [k.frame_index for k in result.keyframes]
+    est = np.stack([k.T_world_cam for k in result.keyframes])
+    return trajectory_metrics(sequence.T_world_cam[idx], est, "se3"), trajectory_metrics(sequence.T_world_cam[idx], est, "sim3")
+
+
 @pytest.fixture(scope="module")
 def sequence_path(tmp_path_factory):
     out = tmp_path_factory.mktemp("slamseq") / "seq"
@@ -116,9 +123,7 @@ def test_the_fast_profile_also_meets_the_issue_targets_for_trajectory_and_scale(
 
     result = run_slam(sequence, SlamConfig.fast())
     idx = [k.frame_index for k in result.keyframes]
-    est = np.stack([k.T_world_cam for k in result.keyframes])
-    se3 = trajectory_metrics(sequence.T_world_cam[idx], est, "se3")
-    sim3 = trajectory_metrics(sequence.T_world_cam[idx], est, "sim3")
+    se3, sim3 = trajectory_errors(sequence, result)
     print(f"fast profile: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, "
           f"scale error {100 * abs(sim3.scale - 1):.3f} %")
     assert se3.ate_rmse_m < ATE_M and abs(sim3.scale - 1) < SCALE_REL
@@ -134,10 +139,9 @@ def test_global_ba_closes_a_full_circle_with_loop_edges(tmp_path):
     generate_sequence(small_scene(frames=300, sweep=360.0, ease_s=0.5), tmp_path / "seq")
     seq = read_sequence(tmp_path / "seq")
     result = run_slam(seq)
-    idx = [k.frame_index for k in result.keyframes]
-    se3 = trajectory_metrics(seq.T_world_cam[idx], np.stack([k.T_world_cam for k in result.keyframes]), "se3")
+    se3, _ = trajectory_errors(seq, result)
     closing = [(a, b) for a, b in result.loop_edges if a - b > 250]  # ~300 deg apart: across the start
-    print(f"full circle: {len(idx)} keyframes, {len(result.loop_edges)} loop edges ({len(closing)} across the "
+    print(f"full circle: {len(result.keyframes)} keyframes, {len(result.loop_edges)} loop edges ({len(closing)} across the "
           f"start), ATE {1000 * se3.ate_rmse_m:.2f} mm")
     assert closing and not result.events
     assert se3.ate_rmse_m < LOOP_ATE_M
@@ -286,9 +290,7 @@ of them get depth on the 300-frame sequences."""
 def metric_errors(name, sequence, result):
     """(SE(3) metrics, Sim(3) metrics, map scale ratio) of a SLAM result, printed."""
     idx = [k.frame_index for k in result.keyframes]
-    est = np.stack([k.T_world_cam for k in result.keyframes])
-    se3 = trajectory_metrics(sequence.T_world_cam[idx], est, "se3")
-    sim3 = trajectory_metrics(sequence.T_world_cam[idx], est, "sim3")
+    se3, sim3 = trajectory_errors(sequence, result)
     ratio = map_scale_ratio(sequence, result)
     print(f"{name}: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, map scale error "
           f"{100 * abs(ratio - 1):.3f} %, trajectory Sim(3) scale error {100 * abs(sim3.scale - 1):.3f} %; "
@@ -331,9 +333,7 @@ def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajector
     seq = read_sequence(tmp_path / "seq")
     result = run_slam(seq, scale=scale)
     idx = [k.frame_index for k in result.keyframes]
-    est = np.stack([k.T_world_cam for k in result.keyframes])
-    se3 = trajectory_metrics(seq.T_world_cam[idx], est, "se3")
-    sim3 = trajectory_metrics(seq.T_world_cam[idx], est, "sim3")
+    se3, sim3 = trajectory_errors(seq, result)
     depth_err, coverage = object_depth_error(seq, result)
     print(f"{scale}, {trajectory}: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, "
           f"scale error {100 * abs(sim3.scale - 1):.3f} %, object depth {1000 * depth_err:.2f} mm "
@@ -355,10 +355,7 @@ def test_imu_scale_on_the_orbit_is_as_good_as_its_information_allows(tmp_path):
     generate_sequence(heavy_scene("orbit", "imu"), tmp_path / "seq")
     seq = read_sequence(tmp_path / "seq")
     result = run_slam(seq, scale="imu")
-    idx = [k.frame_index for k in result.keyframes]
-    est = np.stack([k.T_world_cam for k in result.keyframes])
-    se3 = trajectory_metrics(seq.T_world_cam[idx], est, "se3")
-    sim3 = trajectory_metrics(seq.T_world_cam[idx], est, "sim3")
+    se3, sim3 = trajectory_errors(seq, result)
     print(f"imu, orbit: scale error {100 * (sim3.scale - 1):+.2f} % against a bound of "
           f"{100 * result.scale_sigma_rel:.2f} %, ATE {1000 * se3.ate_rmse_m:.2f} mm")
     assert result.scale_sigma_rel > 0.01  # the run reports (and warns) that 1 % is out of reach here
