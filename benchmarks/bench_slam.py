@@ -283,8 +283,8 @@ def main():
                 slam_report(seq, "SLAM, depth factor, no loop edges (FrameGraphConfig(loop_thresh=None))",
                             SlamConfig(graph=FrameGraphConfig(loop_thresh=None)))
                 if not args.no_baseline:
-                    # the full solve damps the depths too, so its steps differ and it takes more of them to
-                    # the final BA's pose tolerance: both get 4 global steps, which the Schur run takes here
+                    # the same work on both sides: 4 global steps each (the default stops at its pose
+                    # tolerance, 4 steps here; the full solve damps the depths too, so its steps differ)
                     fixed = dict(final_iterations=4, final_pose_tol=0.0)
                     _, wall = slam_report(seq, "SLAM, depth factor, 4 global BA steps", SlamConfig(**fixed))
                     _, wall_full = slam_report(seq, "baseline (full sparse solve, no Schur, 4 global BA steps)",
