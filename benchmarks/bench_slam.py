@@ -97,15 +97,21 @@ def flow_report(seq, gap: int, predicted: bool, n_pairs: int = 5):
           f"confident {m[2]:.3f} px on {100 * m[3]:.0f} % of pixels")
 
 
+def keyframe_metrics(seq, result):
+    """(keyframe frame indices, SE(3)-aligned, Sim(3)-aligned trajectory metrics) of a SLAM result
+    against the sequence's ground truth."""
+    idx = [k.frame_index for k in result.keyframes]
+    est = np.stack([k.T_world_cam for k in result.keyframes])
+    gt = seq.T_world_cam[idx]
+    return idx, trajectory_metrics(gt, est, "se3"), trajectory_metrics(gt, est, "sim3")
+
+
 def slam_report(seq, name: str, config: SlamConfig, scale: str = "depth"):
     t = time.perf_counter()
     result = run_slam(seq, config, scale=scale)
     wall = time.perf_counter() - t
     kfs = result.keyframes
-    idx = [k.frame_index for k in kfs]
-    est = np.stack([k.T_world_cam for k in kfs])
-    gt = seq.T_world_cam[idx]
-    se3, sim3 = trajectory_metrics(gt, est, "se3"), trajectory_metrics(gt, est, "sim3")
+    idx, se3, sim3 = keyframe_metrics(seq, result)
     errs, grid_errs = [], []
     grid = Grid.from_intrinsics(seq.intrinsics)
     for k in kfs:

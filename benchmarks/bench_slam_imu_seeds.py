@@ -32,8 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_slam import scene_config
-from mvrope.eval.trajectory_metrics import trajectory_metrics
+from bench_slam import keyframe_metrics, scene_config
 from mvrope.io.readers import read_sequence
 from mvrope.slam.slam import SlamConfig, run_slam
 from sim.generator import generate_sequence
@@ -53,10 +52,7 @@ def run_one(seq) -> dict:
     t = time.perf_counter()
     result = run_slam(seq, SlamConfig(), scale="imu")
     wall = time.perf_counter() - t
-    idx = [k.frame_index for k in result.keyframes]
-    est = np.stack([k.T_world_cam for k in result.keyframes])
-    se3 = trajectory_metrics(seq.T_world_cam[idx], est, "se3")
-    sim3 = trajectory_metrics(seq.T_world_cam[idx], est, "sim3")
+    idx, se3, sim3 = keyframe_metrics(seq, result)
     return {"keyframes": len(idx), "ate_m": se3.ate_rmse_m, "scale_err": sim3.scale - 1,
             "bound": result.scale_sigma_rel, "wall_s": wall}
 

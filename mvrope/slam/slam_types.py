@@ -41,7 +41,8 @@ class ImuSlamConfig:
     in finish; inertial_only : each of those (and the one at the alignment) starts with
     ORB-SLAM3's inertial-only scale refinement (:func:`mvrope.slam.imu_alignment.refine_inertial_only`).
     It takes the visual map as exact; off by default: on four 300-frame sequences (orbit and
-    hand-held, seeds 0 and 1) the final scale errors were 0.50 / 1.12 / 2.51 / 0.18 % with it
+    hand-held, seeds 0 and 1; measured with a 4-step final BA, before it ran to its pose
+    tolerance, as the next comparison too) the final scale errors were 0.50 / 1.12 / 2.51 / 0.18 % with it
     and 0.82 / 0.50 / 2.31 / 0.20 % without; init_accel_bias_sigma : m/s^2, its
     accelerometer-bias prior at the alignment: over those few seconds bias and scale are hard
     to tell apart, so the bias is held near zero as in VINS-Mono's linear alignment and

@@ -344,6 +344,21 @@ def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajector
     assert depth_err < DEPTH_M
 
 
+IMU_ATE_M = 0.03
+"""Issue 6: ATE RMSE after SE(3) alignment below 3 cm with the IMU."""
+IMU_FRAMES = 90
+"""3 s: the monocular start needs 1.5 s of motion before the visual-inertial alignment."""
+SCALE_BOUND_AGREEMENT = 0.1
+"""The scale bound the SLAM reports (on its estimated trajectory) and the one on the true
+trajectory agree within 10 %: the estimate is millimetres off over decimetres of motion (measured
+0.95 % against 0.94 % here, 1.45 % against 1.44 % on the 300-frame orbit)."""
+IMU_SHORT_SCALE_REL = 0.05
+"""On this 3 s arc the IMU sees the scale only through the ease-in and ease-out accelerations
+(~0.1 m/s^2 for 1 s each; a constant-speed orbit's centripetal acceleration is constant in the
+body frame, like an accelerometer bias): map and trajectory scale measured 2.9 / 2.2 % off against a
+bound of 0.94 %. The issue's 1 % target is for the 300-frame sequences (the heavy tests)."""
+
+
 BOUND_SIGMAS = 3.0
 """A consistent estimate errs by less than 3 of its standard deviations but in 0.3 % of draws; the
 Cramer-Rao bound is a floor under that deviation (vision's errors add to it), so an estimate
@@ -361,21 +376,6 @@ def test_imu_scale_on_the_orbit_is_as_good_as_its_information_allows(tmp_path):
     assert result.scale_sigma_rel > 0.01  # the run reports (and warns) that 1 % is out of reach here
     assert abs(sim3.scale - 1) < BOUND_SIGMAS * result.scale_sigma_rel
     assert se3.ate_rmse_m < IMU_ATE_M
-
-
-IMU_ATE_M = 0.03
-"""Issue 6: ATE RMSE after SE(3) alignment below 3 cm with the IMU."""
-IMU_FRAMES = 90
-"""3 s: the monocular start needs 1.5 s of motion before the visual-inertial alignment."""
-SCALE_BOUND_AGREEMENT = 0.1
-"""The scale bound the SLAM reports (on its estimated trajectory) and the one on the true
-trajectory agree within 10 %: the estimate is millimetres off over decimetres of motion (measured
-1.45 % against 1.44 % on the 300-frame orbit)."""
-IMU_SHORT_SCALE_REL = 0.05
-"""On this 3 s arc the IMU sees the scale only through the ease-in and ease-out accelerations
-(~0.1 m/s^2 for 1 s each; a constant-speed orbit's centripetal acceleration is constant in the
-body frame, like an accelerometer bias): map and trajectory scale measured 3.1 % off. The issue's
-1 % target is for the 300-frame sequences (the heavy test below)."""
 
 
 @pytest.fixture(scope="module")
