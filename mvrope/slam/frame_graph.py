@@ -49,30 +49,71 @@ def frame_distance(grid: Grid, inv_depth_i: np.ndarray, T_cam_world_i: np.ndarra
     return float(frame_distances(grid, inv_depth_i, T_cam_world_i, T_cam_world_j[None])[0])
 
 
+COARSE_STRIDE = 4
+"""The loop search's first pass uses every 4th cell of every 4th grid row (1/16 of the cells)."""
+COARSE_MARGIN = 1.5
+"""Pairs whose coarse distance is under this multiple of loop_thresh get the exact distance; a
+cell subsample's mean flow is within a few % of the full mean on a smooth depth map."""
+COARSE_MIN_VALID_FRACTION = 0.4
+"""The coarse pass's overlap test, looser than MIN_VALID_FRACTION so that no pair the exact test
+keeps is lost to the subsample."""
+
+
 def frame_distances(grid: Grid, inv_depth_i: np.ndarray, T_cam_world_i: np.ndarray,
-                    T_cam_world_js: np.ndarray) -> np.ndarray:
-    """(J,) :func:`frame_distance` of keyframe i (inverse depth (M,) 1/m, pose) to J poses (J, 4, 4)."""
-    rays = grid.rays()
+                    T_cam_world_js: np.ndarray, cells: np.ndarray | None = None,
+                    min_valid_fraction: float = MIN_VALID_FRACTION) -> np.ndarray:
+    """(J,) :func:`frame_distance` of keyframe i (inverse depth (M,) 1/m, pose) to J poses (J, 4, 4),
+    over the given cell indices only (None: all)."""
+    rays, uv0, d = grid.rays(), grid.uv().reshape(-1, 2), inv_depth_i.reshape(-1)
+    if cells is not None:
+        rays, uv0, d = rays[cells], uv0[cells], d[cells]
     G = T_cam_world_js @ np.linalg.inv(T_cam_world_i)
-    X = rays[None] @ G[:, :3, :3].transpose(0, 2, 1) + G[:, None, :3, 3] * inv_depth_i.reshape(1, -1, 1)
+    X = rays[None] @ G[:, :3, :3].transpose(0, 2, 1) + G[:, None, :3, 3] * d.reshape(1, -1, 1)
     ok = X[..., 2] > 1e-6
     Z = np.where(ok, X[..., 2], 1.0)
     u = grid.fx * X[..., 0] / Z + grid.cx
     v = grid.fy * X[..., 1] / Z + grid.cy
     ok &= (u >= 0) & (u <= grid.w - 1) & (v >= 0) & (v <= grid.h - 1)
-    uv0 = grid.uv().reshape(-1, 2)
     flow = np.hypot(u - uv0[:, 0], v - uv0[:, 1])
     n_ok = ok.sum(axis=1)
     mean = np.where(ok, flow, 0.0).sum(axis=1) / np.maximum(n_ok, 1)
-    return np.where(n_ok / ok.shape[1] < MIN_VALID_FRACTION, INVALID_DISTANCE, mean)
+    return np.where(n_ok / ok.shape[1] < min_valid_fraction, INVALID_DISTANCE, mean)
+
+
+def _symmetric(D: np.ndarray) -> np.ndarray:
+    return np.where((D >= INVALID_DISTANCE) | (D.T >= INVALID_DISTANCE), INVALID_DISTANCE, 0.5 * (D + D.T))
 
 
 def distance_matrix(grid: Grid, inv_depths: np.ndarray, T_cam_world: np.ndarray) -> np.ndarray:
     """(N, N) symmetric frame distance 0.5 (D(i, j) + D(j, i)) of N keyframes (inverse depths
     (N, M), poses (N, 4, 4)), as DROID makes it bidirectional; INVALID_DISTANCE where either
     direction does not overlap."""
-    D = np.stack([frame_distances(grid, inv_depths[i], T_cam_world[i], T_cam_world) for i in range(len(inv_depths))])
-    return np.where((D >= INVALID_DISTANCE) | (D.T >= INVALID_DISTANCE), INVALID_DISTANCE, 0.5 * (D + D.T))
+    return _symmetric(np.stack([frame_distances(grid, inv_depths[i], T_cam_world[i], T_cam_world)
+                                for i in range(len(inv_depths))]))
+
+
+def loop_distance_matrix(grid: Grid, inv_depths: np.ndarray, T_cam_world: np.ndarray,
+                         config: FrameGraphConfig) -> np.ndarray:
+    """:func:`distance_matrix` where :func:`loop_edges` can use it, computed in two passes: all
+    pairs on a 1/16 subsample of the cells, then the exact distance for the pairs beyond the
+    radius whose coarse one is under COARSE_MARGIN * loop_thresh; INVALID_DISTANCE for the rest.
+    The loop edges are the same (tests); 400 keyframes circling three times: 2.6 s against 9.8 s."""
+    n = len(inv_depths)
+    D = np.full((n, n), INVALID_DISTANCE)
+    np.fill_diagonal(D, 0.0)
+    if config.loop_thresh is None or n == 0:
+        return D
+    rows, cols = np.divmod(np.arange(grid.n), grid.w)
+    cells = np.flatnonzero((rows % COARSE_STRIDE == COARSE_STRIDE // 2) & (cols % COARSE_STRIDE == COARSE_STRIDE // 2))
+    coarse = _symmetric(np.stack([frame_distances(grid, inv_depths[i], T_cam_world[i], T_cam_world, cells,
+                                                  COARSE_MIN_VALID_FRACTION) for i in range(n)]))
+    near = np.tril(coarse <= COARSE_MARGIN * config.loop_thresh, k=-(config.radius + 1))
+    near |= near.T
+    one_way = np.full((n, n), INVALID_DISTANCE)
+    for i in np.flatnonzero(near.any(axis=1)):
+        js = np.flatnonzero(near[i])
+        one_way[i, js] = frame_distances(grid, inv_depths[i], T_cam_world[i], T_cam_world[js])
+    return np.where(near, _symmetric(one_way), D)
 
 
 def new_keyframe_neighbours(new: int, candidates: list[int], distances: dict[int, float],

@@ -33,7 +33,7 @@ import numpy as np
 from mvrope.slam.dense_ba import BAProblem, bundle_adjust, reproject
 from mvrope.slam.flow import DisFlowEstimator, FlowEstimator, induced_flow, pixel_confidence, pool_flow, \
     texture_weight, to_gray
-from mvrope.slam.frame_graph import distance_matrix, frame_distance, loop_edges, new_keyframe_neighbours
+from mvrope.slam.frame_graph import frame_distance, loop_distance_matrix, loop_edges, new_keyframe_neighbours
 from mvrope.slam.grid import Grid
 from mvrope.slam.imu_preintegration import ImuNoise
 from mvrope.slam.imu_static import StaticGyroBias
@@ -424,8 +424,8 @@ class DenseSlam(ImuCoupling):
     def _add_loop_edges(self):
         """Flow edges between keyframes the window never linked whose views overlap again
         (:func:`mvrope.slam.frame_graph.loop_edges`), measured around the current estimate."""
-        pairs = loop_edges(distance_matrix(self.grid, np.stack([k.inv_depth for k in self.kfs]),
-                                           np.stack([k.T_cam_world for k in self.kfs])),
+        pairs = loop_edges(loop_distance_matrix(self.grid, np.stack([k.inv_depth for k in self.kfs]),
+                                                np.stack([k.T_cam_world for k in self.kfs]), self.config.graph),
                            set(self.edges), self.config.graph)
         for a, b in pairs:
             self._measure_edges(b, a)

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from mvrope.slam.frame_graph import (INVALID_DISTANCE, FrameGraphConfig, distance_matrix, frame_distance, loop_edges,
-                                     new_keyframe_neighbours)
+from mvrope.slam.frame_graph import (INVALID_DISTANCE, FrameGraphConfig, distance_matrix, frame_distance,
+                                     loop_distance_matrix, loop_edges, new_keyframe_neighbours)
 from mvrope.slam.grid import Grid
 from mvrope.slam.keyframes import MotionFilterConfig, motion_decision
 from mvrope.types import Intrinsics
@@ -95,3 +95,35 @@ def test_loop_edges_skip_pairs_within_the_radius_and_those_that_do_not_overlap()
     D[5, 1] = D[1, 5] = 3.0
     cfg = FrameGraphConfig(radius=2, loop_thresh=11.0)
     assert loop_edges(D, set(), cfg) == [(5, 1)]
+
+
+def cameras_around(n: int, radius_m: float = 0.7, turns: float = 1.0):
+    """n cameras on a horizontal circle looking at its centre (OpenCV frames), inverse depth of a
+    sphere of 0.15 m radius about the centre seen by each (background at 2 m)."""
+    g = Grid.from_intrinsics(INTR)
+    T_cam_world = np.zeros((n, 4, 4))
+    inv = np.zeros((n, g.n))
+    for k, a in enumerate(np.linspace(0, 2 * np.pi * turns, n, endpoint=False)):
+        c = radius_m * np.array([np.cos(a), np.sin(a), 0.2])
+        z = -c / np.linalg.norm(c)
+        x = np.cross(z, [0, 0, 1.0]); x /= np.linalg.norm(x)
+        R_world_cam = np.stack([x, np.cross(z, x), z], axis=1)
+        T_cam_world[k] = np.eye(4)
+        T_cam_world[k, :3, :3] = R_world_cam.T
+        T_cam_world[k, :3, 3] = -R_world_cam.T @ c
+        rays = g.rays() / np.linalg.norm(g.rays(), axis=1, keepdims=True)
+        b = rays @ (R_world_cam.T @ -c)  # ray . (centre in camera frame)
+        disc = b ** 2 - (np.sum(c ** 2) - 0.15 ** 2)
+        t = np.where(disc > 0, b - np.sqrt(np.maximum(disc, 0)), 2.0)
+        inv[k] = 1.0 / (t * rays[:, 2])  # inverse z-depth
+    return g, inv, T_cam_world
+
+
+def test_the_coarse_loop_search_finds_the_same_loop_edges_as_the_exact_one():
+    g, inv, T = cameras_around(60)
+    cfg = FrameGraphConfig()
+    window = {(i, i - d) for i in range(60) for d in (1, 2) if i - d >= 0}
+    exact = loop_edges(distance_matrix(g, inv, T), window, cfg)
+    fast = loop_edges(loop_distance_matrix(g, inv, T, cfg), window, cfg)
+    assert len(exact) > 10 and any(a - b > 50 for a, b in exact)  # the circle closes across the start
+    assert fast == exact
