@@ -24,6 +24,21 @@ class Material:
 
 
 @dataclass(frozen=True)
+class SurfaceTexture:
+    """A colour texture on an object, mapped by per-face-corner UVs (``scenes.uv_mapping``).
+
+    image_rgb : (h, w, 3) uint8, multiplies the material's base colour (and vertex colours);
+        sampled with wrap-around, so UVs outside [0, 1] tile it
+    uv : (F, 3, 2) float32 texture coordinates of each corner of each face of the asset's mesh
+    keep_vertex_colors : whether the asset's vertex colours still multiply the colour
+    """
+
+    image_rgb: np.ndarray
+    uv: np.ndarray
+    keep_vertex_colors: bool = True
+
+
+@dataclass(frozen=True)
 class SceneObject:
     """One object instance in the scene.
 
@@ -32,6 +47,7 @@ class SceneObject:
     scale_m : metric length of the canonical box diagonal (m); metric point = scale_m * canonical
     T_world_obj : (4, 4) float64 rigid pose of the canonical frame in the world
     material : surface appearance
+    texture : optional colour texture on top of the material (None: material and vertex colours)
     """
 
     inst_id: int
@@ -39,6 +55,7 @@ class SceneObject:
     scale_m: float
     T_world_obj: np.ndarray
     material: Material
+    texture: SurfaceTexture | None = None
 
     def __post_init__(self):
         if not 1 <= self.inst_id <= 254:
@@ -57,13 +74,15 @@ class Table:
     """A box-shaped table whose top face is the world plane z = 0, centred on the origin.
 
     size_xy_m : (2,) top face size (m); thickness_m : slab thickness (m);
-    texture_rgb : (H, W, 3) uint8 image tiled over the top; texture_tile_m : tile size (m)
+    texture_rgb : (H, W, 3) uint8 image tiled over the top; texture_tile_m : tile size (m);
+    visible : False keeps the table in the physics but leaves it out of the images
     """
 
     size_xy_m: tuple[float, float]
     thickness_m: float
     texture_rgb: np.ndarray
     texture_tile_m: float
+    visible: bool = True
 
 
 @dataclass(frozen=True)
@@ -96,3 +115,5 @@ class Scene:
     background_rgb: tuple[float, float, float] = (0.5, 0.5, 0.5)
     floor_depth_m: float = 0.75
     """How far below the table top (z = 0) the floor is (m)."""
+    floor_visible: bool = True
+    """False leaves the floor out of the images (the background shows instead)."""

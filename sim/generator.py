@@ -86,10 +86,19 @@ def frame_ground_truth(settled: SettledScene, rendered: RenderedFrame, T_world_c
                        handle_min_pixels: int, rng: np.random.Generator) -> tuple[np.ndarray, tuple[str, ...], dict]:
     """(coord image, meta lines, gt dict) of one rendered frame; instances = those in the mask.
     ``rng`` draws the coord image's rounding dither."""
-    objects = {o.inst_id: o for o in settled.scene.objects}
+    return view_ground_truth(settled.scene, settled.physics.T_world_obj, settled.intrinsics.K, rendered,
+                             T_world_cam, handle_min_pixels, rng)
+
+
+def view_ground_truth(scene: Scene, T_world_obj: dict[int, np.ndarray], K: np.ndarray, rendered: RenderedFrame,
+                      T_world_cam: np.ndarray, handle_min_pixels: int,
+                      rng: np.random.Generator) -> tuple[np.ndarray, tuple[str, ...], dict]:
+    """:func:`frame_ground_truth` of a view of ``scene`` (objects at ``T_world_obj``) through a
+    camera ``K`` (3x3) of its own."""
+    objects = {o.inst_id: o for o in scene.objects}
     T_cam_world = invert_transform(T_world_cam)
-    T_cam_obj = {i: T_cam_world @ settled.physics.T_world_obj[i] for i in objects}
-    pixels = object_pixels_canonical(rendered.depth_m, rendered.inst_ids, settled.intrinsics.K,
+    T_cam_obj = {i: T_cam_world @ T_world_obj[i] for i in objects}
+    pixels = object_pixels_canonical(rendered.depth_m, rendered.inst_ids, K,
                                      T_cam_obj, {i: o.scale_m for i, o in objects.items()})
     visible = pixels.visible_ids()  # every rendered surface has depth, so these are the mask's ids
     meta, class_ids, RTs, scales, handles = [], [], [], [], []

@@ -44,7 +44,8 @@ def depth_to_png_mm(depth_m: np.ndarray) -> np.ndarray:
     return mm.astype(np.uint16)
 
 
-def _encode_png(image: np.ndarray) -> bytes:
+def encode_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an (H, W) or (H, W, 3) RGB image with the project's fast settings (PNG_PARAMS)."""
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     ok, buf = cv2.imencode(".png", image, PNG_PARAMS)
@@ -100,13 +101,13 @@ class SequenceWriter:
 
     def add_frame(self, index: int, record: FrameRecord) -> None:
         stem = frame_stem(index)
-        self._submit(f"{stem}_color.png", lambda: _encode_png(record.color_rgb))
-        self._submit(f"{stem}_depth.png", lambda: _encode_png(record.depth_mm))
-        self._submit(f"{stem}_depth_gt.png", lambda: _encode_png(record.depth_gt_mm))
-        self._submit(f"{stem}_mask.png", lambda: _encode_png(record.mask))
-        self._submit(f"{stem}_coord.png", lambda: _encode_png(record.coord_rgb))
+        self._submit(f"{stem}_color.png", lambda: encode_png(record.color_rgb))
+        self._submit(f"{stem}_depth.png", lambda: encode_png(record.depth_mm))
+        self._submit(f"{stem}_depth_gt.png", lambda: encode_png(record.depth_gt_mm))
+        self._submit(f"{stem}_mask.png", lambda: encode_png(record.mask))
+        self._submit(f"{stem}_coord.png", lambda: encode_png(record.coord_rgb))
         if record.right_rgb is not None:
-            self._submit(f"{stem}_right.png", lambda: _encode_png(record.right_rgb))
+            self._submit(f"{stem}_right.png", lambda: encode_png(record.right_rgb))
         self._write(f"{stem}_meta.txt", "".join(f"{line}\n" for line in record.meta_lines).encode())
         self._write(f"{stem}_gt.pkl", pickle.dumps(record.gt, protocol=4))
         self.n_frames += 1

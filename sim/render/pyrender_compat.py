@@ -156,7 +156,10 @@ def freeze_lights(renderer, n_directional: int, n_point: int, n_spot: int) -> No
         ("FIXED_N_DIRECTIONAL", "FIXED_N_POINT", "FIXED_N_SPOT"), (min(n, MAX_N_LIGHTS) for n in counts)))
     if max(counts) > MAX_N_LIGHTS:
         return  # pyrender then binds each mesh's nearest lights: per mesh, not once
-    bind_lighting = gl_renderer._bind_lighting
+    # a renderer reused for another scene (``scene_renderer.RenderContext``) binds that scene's
+    # lights again: wrap pyrender's own binding, not the previous scene's wrapper
+    bind_lighting = getattr(gl_renderer, "_mvrope_bind_lighting", gl_renderer._bind_lighting)
+    gl_renderer._mvrope_bind_lighting = bind_lighting
     lit_programs = set()
 
     def bind_lighting_once(scene, program, node, flags):

@@ -21,11 +21,11 @@ import trimesh
 
 from mvrope.geometry.transforms import invert_transform
 from mvrope.types import Intrinsics
-from scenes.scene import Material, Scene
+from scenes.scene import Material, Scene, SceneObject
 from scenes.textures import make_texture
 from sim.render.draw_list import StaticDrawList
 from sim.render.framebuffer import linear_depth_m, read_rgba_depth
-from sim.render.gl_camera import gl_pose_from_cv, make_opencv_camera
+from sim.render.gl_camera import gl_pose_from_cv, make_opencv_camera, opencv_projection_matrix
 from sim.render.pyrender_compat import freeze_lights, import_pyrender, open_offscreen_renderer
 
 SMOOTH_CATEGORIES = frozenset({"bottle", "bowl", "can", "mug"})
@@ -71,6 +71,51 @@ def _textured_quad(pyrender, size_xy: tuple[float, float], z: float, image: np.n
     return pyrender.Mesh([primitive])
 
 
+def _repeat_texture(pyrender, image_rgb: np.ndarray):
+    sampler = pyrender.Sampler(magFilter=pyrender.GLTF.LINEAR, minFilter=pyrender.GLTF.LINEAR_MIPMAP_LINEAR,
+                               wrapS=pyrender.GLTF.REPEAT, wrapT=pyrender.GLTF.REPEAT)
+    return pyrender.Texture(source=image_rgb, source_channels="RGB", sampler=sampler)
+
+
+def _textured_object_mesh(pyrender, obj: SceneObject, material, smooth: bool):
+    """An object's mesh with one vertex per face corner, carrying the texture's per-corner UVs
+    (smooth or face normals, and the asset's vertex colours unless the texture drops them)."""
+    mesh = obj.asset.mesh
+    faces = np.asarray(mesh.faces)
+    positions = (obj.scale_m * np.asarray(mesh.vertices)[faces]).reshape(-1, 3).astype(np.float32)
+    if smooth:
+        normals = np.asarray(mesh.vertex_normals)[faces].reshape(-1, 3)
+    else:
+        normals = np.repeat(np.asarray(mesh.face_normals), 3, axis=0)
+    colors = None
+    if obj.texture.keep_vertex_colors and mesh.visual.kind == "vertex":
+        colors = (np.asarray(mesh.visual.vertex_colors)[faces].reshape(-1, 4) / 255.0).astype(np.float32)
+    primitive = pyrender.Primitive(positions=positions, normals=normals.astype(np.float32),
+                                   texcoord_0=obj.texture.uv.reshape(-1, 2), color_0=colors, material=material)
+    return pyrender.Mesh([primitive])
+
+
+class RenderContext:
+    """One offscreen OpenGL context that many :class:`SceneRenderer` s use in turn, so that a
+    data set of many scenes opens one context and compiles its shader programs once.
+    Use as a context manager; the renderers that borrow it must not outlive it."""
+
+    def __init__(self, width: int, height: int):
+        self.width, self.height = width, height
+        self.offscreen = open_offscreen_renderer(width, height)
+
+    def close(self):
+        if self.offscreen is not None:
+            self.offscreen.delete()
+            self.offscreen = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
 def _draw_rank(node) -> int:
     """Draw order for the depth test to reject hidden fragments before they are shaded.
 
@@ -99,7 +144,7 @@ class SceneRenderer:
     def __init__(self, scene: Scene, T_world_obj: dict[int, np.ndarray],
                  T_world_distractor: tuple[np.ndarray, ...], intrinsics: Intrinsics,
                  blur_sigma_px: float = 0.6, znear_m: float = 0.02, zfar_m: float = 20.0,
-                 floor_rng: np.random.Generator | None = None):
+                 floor_rng: np.random.Generator | None = None, context: RenderContext | None = None):
         pyrender = import_pyrender()
         self._pyrender = pyrender
         self.intrinsics = intrinsics
@@ -107,11 +152,16 @@ class SceneRenderer:
         self._scene = pyrender.Scene(bg_color=[*scene.background_rgb, 1.0],
                                      ambient_light=list(scene.ambient_rgb))
         for obj in scene.objects:
-            mesh = obj.asset.mesh.copy()
-            mesh.apply_scale(obj.scale_m)
-            material = _pyrender_material(pyrender, obj.material, obj.inst_id / 255.0)
-            pm = pyrender.Mesh.from_trimesh(mesh, material=material,
-                                            smooth=obj.asset.category in SMOOTH_CATEGORIES)
+            material = _pyrender_material(pyrender, obj.material, obj.inst_id / 255.0,
+                                          None if obj.texture is None else _repeat_texture(pyrender,
+                                                                                           obj.texture.image_rgb))
+            smooth = obj.asset.category in SMOOTH_CATEGORIES
+            if obj.texture is None:
+                mesh = obj.asset.mesh.copy()
+                mesh.apply_scale(obj.scale_m)
+                pm = pyrender.Mesh.from_trimesh(mesh, material=material, smooth=smooth)
+            else:
+                pm = _textured_object_mesh(pyrender, obj, material, smooth)
             self._scene.add(pm, pose=T_world_obj[obj.inst_id], name=f"object_{obj.inst_id}")
         for i, (d, T) in enumerate(zip(scene.distractors, T_world_distractor)):
             pm = pyrender.Mesh.from_trimesh(d.mesh, material=_pyrender_material(pyrender, d.material, 1.0),
@@ -128,7 +178,12 @@ class SceneRenderer:
                 node = pyrender.SpotLight(color=color, intensity=light.intensity)
             self._scene.add(node, pose=light.T_world_light)
         self._camera_node = self._scene.add(make_opencv_camera(intrinsics, znear_m, zfar_m), pose=np.eye(4))
-        self._renderer = open_offscreen_renderer(intrinsics.width, intrinsics.height)
+        if context is not None and (context.width, context.height) != (intrinsics.width, intrinsics.height):
+            raise ValueError(f"render context is {context.width}x{context.height}, the camera "
+                             f"{intrinsics.width}x{intrinsics.height}")
+        self._context = context
+        self._renderer = context.offscreen if context is not None else open_offscreen_renderer(
+            intrinsics.width, intrinsics.height)
         self._renderer._renderer._sorted_mesh_nodes = self._front_to_back
         kinds = [light.kind for light in scene.lights]
         n_directional, n_point = kinds.count("directional"), kinds.count("point")
@@ -147,6 +202,15 @@ class SceneRenderer:
     def _add_table(self, scene: Scene, floor_rng: np.random.Generator):
         pyrender = self._pyrender
         table = scene.table
+        if table.visible:
+            self._add_table_meshes(table)
+        floor = make_texture("checker" if floor_rng.uniform() < 0.3 else "marble", floor_rng)
+        if scene.floor_visible:
+            self._scene.add(_textured_quad(pyrender, (FLOOR_SIZE_M, FLOOR_SIZE_M), -scene.floor_depth_m, floor,
+                                           0.8, 1.0), name="floor")
+
+    def _add_table_meshes(self, table):
+        pyrender = self._pyrender
         self._scene.add(_textured_quad(pyrender, table.size_xy_m, 0.0, table.texture_rgb,
                                        table.texture_tile_m, 1.0), name="table_top")
         slab = trimesh.creation.box(extents=[table.size_xy_m[0], table.size_xy_m[1], table.thickness_m])
@@ -154,14 +218,17 @@ class SceneRenderer:
         edge_colour = Material(tuple(float(c) for c in table.texture_rgb.reshape(-1, 3).mean(0) / 255 * 0.7))
         self._scene.add(pyrender.Mesh.from_trimesh(slab, material=_pyrender_material(pyrender, edge_colour, 1.0),
                                                    smooth=False), name="table_slab")
-        floor = make_texture("checker" if floor_rng.uniform() < 0.3 else "marble", floor_rng)
-        self._scene.add(_textured_quad(pyrender, (FLOOR_SIZE_M, FLOOR_SIZE_M), -scene.floor_depth_m, floor,
-                                       0.8, 1.0), name="floor")
 
-    def render(self, T_world_cam: np.ndarray) -> RenderedFrame:
-        """Render the view of an OpenCV camera at T_world_cam (camera-to-world, 4x4)."""
-        self._submit(T_world_cam)
-        return self._convert(*self._read(with_depth=True))
+    def render(self, T_world_cam: np.ndarray, intrinsics: Intrinsics | None = None,
+               background_rgb: np.ndarray | None = None) -> RenderedFrame:
+        """Render the view of an OpenCV camera at T_world_cam (camera-to-world, 4x4).
+
+        intrinsics : this view's camera (same image size), default the renderer's;
+        background_rgb : (H, W, 3) uint8 image put, before the lens blur, where nothing was drawn
+            (depth 0), in place of the scene's background colour
+        """
+        self._submit(T_world_cam, intrinsics)
+        return self._convert(*self._read(with_depth=True), background_rgb)
 
     def render_color(self, T_world_cam: np.ndarray) -> np.ndarray:
         """Only the (H, W, 3) uint8 colour image (after the lens blur) of the view at T_world_cam:
@@ -170,15 +237,20 @@ class SceneRenderer:
         rgba, _ = self._read(with_depth=False)
         return self._color(cv2.flip(rgba, 0))
 
-    def _submit(self, T_world_cam: np.ndarray) -> None:
+    def _submit(self, T_world_cam: np.ndarray, intrinsics: Intrinsics | None = None) -> None:
         """Queue the drawing of one view (returns before the rasteriser has finished)."""
         T_world_gl = gl_pose_from_cv(np.asarray(T_world_cam, dtype=np.float64))
         self._scene.set_pose(self._camera_node, T_world_gl)  # for pyrender passes on this scene
         self._renderer._platform.make_current()
         camera = self._camera_node.camera
+        if intrinsics is None:
+            P = camera.get_projection_matrix()
+        else:
+            if (intrinsics.width, intrinsics.height) != (self.intrinsics.width, self.intrinsics.height):
+                raise ValueError("a view's intrinsics must keep the renderer's image size")
+            P = opencv_projection_matrix(intrinsics, camera.znear, camera.zfar)
         self._draw_list.draw(self._renderer._renderer._main_fb_ms, self.intrinsics.width, self.intrinsics.height,
-                             self._scene.bg_color, invert_transform(T_world_gl), camera.get_projection_matrix(),
-                             T_world_gl[:3, 3])
+                             self._scene.bg_color, invert_transform(T_world_gl), P, T_world_gl[:3, 3])
 
     def _read(self, with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """The raw buffers of the view ``_submit`` queued (its context is still current)."""
@@ -191,16 +263,21 @@ class SceneRenderer:
             color = cv2.GaussianBlur(color, (0, 0), self.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
         return color
 
-    def _convert(self, rgba_bottom_up: np.ndarray, window_depth: np.ndarray) -> RenderedFrame:
+    def _convert(self, rgba_bottom_up: np.ndarray, window_depth: np.ndarray,
+                 background_rgb: np.ndarray | None = None) -> RenderedFrame:
         rgba = cv2.flip(rgba_bottom_up, 0)
         camera = self._camera_node.camera
-        return RenderedFrame(color_rgb=self._color(rgba), inst_ids=cv2.extractChannel(rgba, 3),
-                             depth_m=linear_depth_m(window_depth, camera.znear, camera.zfar))
+        depth_m = linear_depth_m(window_depth, camera.znear, camera.zfar)
+        inst_ids = cv2.extractChannel(rgba, 3)
+        if background_rgb is not None:
+            empty = depth_m == 0
+            rgba[..., :3][empty] = background_rgb[empty]
+        return RenderedFrame(color_rgb=self._color(rgba), inst_ids=inst_ids, depth_m=depth_m)
 
     def close(self):
-        if self._renderer is not None:
+        if self._renderer is not None and self._context is None:
             self._renderer.delete()
-            self._renderer = None
+        self._renderer = None
 
     def __enter__(self):
         return self
