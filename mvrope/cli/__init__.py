@@ -21,6 +21,7 @@ VERB_MODULES = (
     "mvrope.cli.eval_traj",
     "mvrope.cli.demo",
     "mvrope.cli.run",
+    "mvrope.cli.dataset",
 )
 
 
