@@ -15,9 +15,10 @@ import numpy as np
 
 from mvrope.types import CATEGORIES
 from scenes.asset import ObjectAsset
-from scenes.categories import generate_asset
+from scenes.categories import generate_asset, sample_metric_scale
 
 _POOL_STREAM = 0x706F6F6C  # "pool"
+_SIZE_STREAM = 0x73697A65  # "size"
 
 
 class AssetPool:
@@ -33,6 +34,14 @@ class AssetPool:
 
     def model_name(self, category: str, k: int) -> str:
         return f"{category}_{self.prefix}{k:05d}"
+
+    def scale_m(self, category: str, k: int) -> float:
+        """Model ``k``'s metric box diagonal (m): one real-world size per model, drawn from its own
+        stream (``scenes.categories.sample_metric_scale``), so that a model's collision hulls are
+        the same in every scene (``sim.physics`` memoises them)."""
+        rng = np.random.default_rng(np.random.SeedSequence(
+            self.seed, spawn_key=(_POOL_STREAM, self.pool_key, CATEGORIES.index(category), k, _SIZE_STREAM)))
+        return sample_metric_scale(self.get(category, k), rng)
 
     def get(self, category: str, k: int) -> ObjectAsset:
         """Model ``k`` (0 <= k < models_per_category) of ``category``."""

@@ -1,7 +1,7 @@
 """Scenes with everything a pose predictor must not rely on drawn at random (domain randomisation).
 
-What is randomised, per scene: which pool models and how many (``scenes.asset_pool``), their
-metric size, layout and tipping, albedo (category-typical or anything), roughness and metallic,
+What is randomised, per scene: which pool models and how many (``scenes.asset_pool``; each model
+has one metric size), layout and tipping, albedo (category-typical or anything), roughness and metallic,
 a procedural surface texture (``scenes.object_textures``, UVs from ``scenes.uv_mapping``) and
 whether the asset's own part colours stay, distractors, table and floor textures and whether they
 are seen at all, the number of lights, their colour temperature, intensity and direction, and
@@ -20,7 +20,6 @@ import numpy as np
 from mvrope.types import CATEGORIES
 from scenes.asset_pool import AssetPool
 from scenes.build import TIPPABLE_CATEGORIES
-from scenes.categories import sample_metric_scale
 from scenes.clutter import sample_distractor_mesh
 from scenes.config import TABLE_TEXTURES, LightingConfig
 from scenes.layout import Footprint, place_footprints, resting_rotation
@@ -38,7 +37,7 @@ class DomainRandomization:
 
     objects: tuple[int, int] = (3, 8)
     categories: tuple[str, ...] = CATEGORIES
-    area_m: tuple[float, float] = (0.7, 0.5)
+    area_m: tuple[float, float] = (0.8, 0.6)
     min_gap_m: float = 0.005
     tipped_fraction: float = 0.15
     distractors: tuple[int, int] = (0, 4)
@@ -120,8 +119,8 @@ def build_randomized_scene(params: DomainRandomization, pool: AssetPool,
     drawn = []
     for _ in range(n):
         category = params.categories[int(pick.integers(len(params.categories)))]
-        asset = pool.get(category, int(pick.integers(pool.models_per_category)))
-        drawn.append((asset, sample_metric_scale(asset, pick)))
+        k = int(pick.integers(pool.models_per_category))
+        drawn.append((pool.get(category, k), pool.scale_m(category, k)))
     footprints = [Footprint(scale * np.concatenate([p.vertices for p in asset.collision_parts]),
                             resting_rotation(asset.category in TIPPABLE_CATEGORIES
                                              and layout_rng.uniform() < params.tipped_fraction))

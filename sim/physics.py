@@ -14,10 +14,12 @@ is not moved because ``compiler.alignfree`` stays False (tested in tests/sim/tes
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import numbers
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, fields
 
 import mujoco
@@ -119,9 +121,28 @@ class SettleResult:
     max_penetration_m: float
 
 
+HULL_CACHE_SIZE = 4096
+"""Convex hulls kept by :func:`_hull` (a few hundred vertices each)."""
+_hull_cache: OrderedDict[bytes, trimesh.Trimesh] = OrderedDict()
+
+
 def _hull(vertices: np.ndarray) -> trimesh.Trimesh:
-    """Convex hull of (N, 3) points; MuJoCo collides meshes by their hull anyway."""
-    return trimesh.convex.convex_hull(np.asarray(vertices, dtype=np.float64))
+    """Convex hull of (N, 3) points; MuJoCo collides meshes by their hull anyway.
+
+    Memoised on the points' bytes (the same hull object for the same points, which callers only
+    read): scenes that reuse models at the same size, as training sets do, skip qhull and trimesh's
+    repairs (~3 ms a part)."""
+    points = np.ascontiguousarray(vertices, dtype=np.float64)
+    key = hashlib.blake2b(points.tobytes(), digest_size=20).digest() + repr(points.shape).encode()
+    hull = _hull_cache.get(key)
+    if hull is None:
+        hull = trimesh.convex.convex_hull(points)
+        _hull_cache[key] = hull
+        if len(_hull_cache) > HULL_CACHE_SIZE:
+            _hull_cache.popitem(last=False)
+    else:
+        _hull_cache.move_to_end(key)
+    return hull
 
 
 def _dropped_pose(T_world_body: np.ndarray, hull_vertices_body: np.ndarray, drop_height_m: float) -> np.ndarray:
