@@ -22,9 +22,14 @@ def cylindrical_uv(mesh: trimesh.Trimesh) -> np.ndarray:
     """(F, 3, 2) float32 UVs: u = atan2(-z, x) / 2 pi in [0, 1) (seam-fixed per face), v = y + 0.5."""
     corners = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]  # (F, 3, 3)
     u = np.arctan2(-corners[..., 2], corners[..., 0]) / (2 * np.pi) % 1.0
+    on_axis = np.hypot(corners[..., 0], corners[..., 2]) < 1e-9  # a pole: no azimuth of its own
+    off = np.where(on_axis, np.nan, u)
     # a face that straddles the seam has corners near 0 and near 1: lift the small ones by one turn
-    straddles = (u.max(axis=1) - u.min(axis=1)) > 0.5
+    straddles = (np.nanmax(off, axis=1, initial=0.0) - np.nanmin(off, axis=1, initial=1.0)) > 0.5
     u = np.where(straddles[:, None] & (u < 0.5), u + 1.0, u)
+    # a pole corner takes the mean azimuth of its face's other corners
+    others = np.where(on_axis, 0.0, u).sum(axis=1) / np.maximum((~on_axis).sum(axis=1), 1)
+    u = np.where(on_axis, others[:, None], u)
     v = corners[..., 1] + 0.5
     return np.stack([u, v], axis=-1).astype(np.float32)
 
