@@ -72,7 +72,9 @@ class CameraDatasetSummary:
     def describe(self) -> str:
         counts = ", ".join(f"{self.scenes[s]} {s}" for s in SPLITS)
         return (f"{self.out_dir}: scenes {counts}; made {self.images_made} images "
-                f"({self.scenes_skipped} complete scene folders kept) at {self.images_per_second:.1f} images/s")
+                f"({self.scenes_skipped} complete scene folders kept) at {self.images_per_second:.1f} images/s; "
+                f"{self.timings.unsettled} scenes still moved after {SETTLE['max_time_s']} s of settling "
+                f"(last poses used)")
 
 
 def _check_arguments(n_images, views_per_scene, split_fractions, models_per_category, width, height):
@@ -142,6 +144,8 @@ def _init_worker(threads: int | None) -> None:
     global _WORKER_STATE
     if threads is not None:
         os.environ["LP_NUM_THREADS"] = str(threads)  # llvmpipe's rasteriser threads, read at context creation
+    # a scene that has not come to rest is counted in SceneTimings.unsettled, not warned about
+    logging.getLogger("sim.physics").setLevel(logging.ERROR)
     _WORKER_STATE = WorkerState()
 
 

@@ -74,10 +74,11 @@ class SceneTimings:
     truth: float = 0.0
     write: float = 0.0
     images: int = 0
-    skipped: bool = False
+    unsettled: int = 0
+    """scenes whose bodies still moved when settling stopped (their last poses are used)"""
 
     def add(self, other: "SceneTimings") -> None:
-        for name in ("build", "settle", "render", "truth", "write", "images"):
+        for name in ("build", "settle", "render", "truth", "write", "images", "unsettled"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
 
 
@@ -143,6 +144,7 @@ def make_scene_folder(job: SceneJob, state: WorkerState) -> SceneTimings:
     physics = settle(scene, SettleConfig(**SETTLE))
     t2 = time.perf_counter()
     timings.build, timings.settle = t1 - t0, t2 - t1
+    timings.unsettled = int(not physics.settled)
 
     root = Path(job.root)
     for obj in scene.objects:

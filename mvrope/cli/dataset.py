@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 from mvrope.errors import ConfigError
 
 KINDS = ("camera",)
@@ -42,6 +44,8 @@ def run(args) -> int:
 
     if args.kind not in KINDS:
         raise ConfigError(f"--kind: unknown or not yet supported kind {args.kind!r} (supported: {', '.join(KINDS)})")
+    # the summary counts scenes that did not come to rest; one warning per scene would bury the bar
+    logging.getLogger("sim.physics").setLevel(logging.ERROR)
     bar = tqdm(desc="dataset", unit="img", disable=args.no_progress, leave=False)
 
     def progress(done: int, total: int) -> None:
