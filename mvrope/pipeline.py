@@ -6,9 +6,9 @@ Stages in order (../shared/DESIGN.md, "The two flows"): keyframes with poses and
 replaced by the sequence's ground truth (``--oracle poses``, ``--oracle depth``, ``--oracle
 nocs``, ``--masks gt``), so the object stage is scored alone. Without ``oracle_poses`` the
 dense SLAM (:mod:`mvrope.slam`) gives the keyframes, with the scale factor ``scale`` ("depth",
-"stereo" or "imu"). The NOCS predictor arrives with
-its own issue; until then a run without ``oracle_nocs`` raises :class:`StageUnavailableError`
-instead of pretending. Without ``oracle_depth`` the oracle path's depth is the sequence's sensor
+"stereo" or "imu"). Without ``oracle_nocs`` the NOCS predictor
+(:mod:`mvrope.objects.nocs_predictor`, the shipped checkpoint or ``checkpoint``) predicts each
+keyframe's NOCS map from its colour image and masks. Without ``oracle_depth`` the oracle path's depth is the sequence's sensor
 depth (noisy) and the SLAM's is its own metric depth.
 
 :func:`evaluate_run` scores a run against the ground truth it carries: NOCS mAP of the
@@ -64,7 +64,8 @@ class RunConfig:
     with NNNN_mask.png and NNNN_meta.txt per frame (the sequence-folder layout); keyframe_every :
     every N-th frame is a keyframe under oracle_poses (the SLAM chooses its own); scale : the
     SLAM's scale factor ("depth", "stereo" or "imu"); slam_profile : "accurate" or "fast"
-    (mvrope.slam.slam.SLAM_PROFILES); seed : seeds all randomness."""
+    (mvrope.slam.slam.SLAM_PROFILES); checkpoint : the NOCS predictor's checkpoint file (None:
+    the shipped one; unused with oracle_nocs); seed : seeds all randomness."""
 
     oracle_poses: bool = False
     oracle_depth: bool = False
@@ -75,6 +76,7 @@ class RunConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     scale: str = "depth"
     slam_profile: str = "accurate"
+    checkpoint: str | None = None
 
     def __post_init__(self):
         from mvrope.slam.slam import SLAM_PROFILES
@@ -97,9 +99,6 @@ def check_stages_available(config: RunConfig) -> None:
     if not config.oracle_poses and config.scale not in BUILT_SCALE_SOURCES:
         raise StageUnavailableError(f"the SLAM's {config.scale} scale factor is not built yet; "
                                     f"run with --scale depth or --oracle poses")
-    if not config.oracle_nocs:
-        via = "" if config.oracle_poses else " (keyframes then come from the SLAM)"
-        raise StageUnavailableError(f"the NOCS predictor arrives with its issue; run with --oracle nocs for now{via}")
 
 
 def keyframe_frame_indices(n_frames: int, every: int) -> list[int]:
@@ -134,10 +133,31 @@ def _require(value, what: str, frame: Frame, sequence: Sequence):
     return value
 
 
-def _frame_labels(frame: Frame, sequence: Sequence, masks: "_MaskFolder | None", shape):
-    """(nocs, mask, instance ids, class ids, handle visibility) of a frame, from its ground truth
-    or the mask folder."""
-    nocs = _require(frame.nocs, "ground-truth NOCS map", frame, sequence)
+class NocsStage:
+    """Where keyframes' NOCS maps come from: the sequence's ground truth (``predictor`` None) or
+    the predictor; ``seconds`` adds up the predictor's time."""
+
+    def __init__(self, config: RunConfig):
+        self.predictor = None
+        self.seconds = 0.0
+        if not config.oracle_nocs:
+            from mvrope.objects.nocs_predictor import NocsPredictor
+
+            self.predictor = NocsPredictor.load(config.checkpoint)
+            logger.info("NOCS predictor: %s", self.predictor.source)
+
+    def nocs(self, frame: Frame, sequence: Sequence, mask: np.ndarray, ids, classes) -> np.ndarray:
+        if self.predictor is None:
+            return _require(frame.nocs, "ground-truth NOCS map", frame, sequence)
+        t0 = time.perf_counter()
+        nocs = self.predictor.predict(frame.color_rgb, mask, ids, classes)
+        self.seconds += time.perf_counter() - t0
+        return nocs
+
+
+def _frame_labels(frame: Frame, sequence: Sequence, masks: "_MaskFolder | None", shape, stage: NocsStage):
+    """(nocs, mask, instance ids, class ids, handle visibility) of a frame: labels from its ground
+    truth or the mask folder, NOCS from ``stage``."""
     if masks is None:
         mask = _require(frame.mask, "instance mask", frame, sequence)
         ids = tuple(inst.inst_id for inst in frame.instances)
@@ -148,16 +168,19 @@ def _frame_labels(frame: Frame, sequence: Sequence, masks: "_MaskFolder | None",
         ids = tuple(i for i, _ in labels)
         classes = tuple(c for _, c in labels)
         handles = (True,) * len(labels)  # unknown without a predictor: the full rotation is used
-    return nocs, mask, ids, classes, handles
+    if mask.shape != tuple(shape):
+        raise InputFileError(sequence.name, f"frame {frame.index}: mask {mask.shape} and depth {tuple(shape)} differ in size")
+    return stage.nocs(frame, sequence, mask, ids, classes), mask, ids, classes, handles
 
 
-def slam_keyframes(sequence: Sequence, config: RunConfig,
+def slam_keyframes(sequence: Sequence, config: RunConfig, stage: NocsStage | None = None,
                    progress: Callable[[int, int], None] | None = None) -> Iterator[tuple[Keyframe, Frame]]:
     """Keyframes from the dense SLAM (poses in the first keyframe's frame, metric depth, pose
     covariances); masks and NOCS maps as the config asks. ``progress(frame, n_frames)``."""
     from mvrope.slam.slam import SLAM_PROFILES, run_slam
 
     check_stages_available(config)
+    stage = stage if stage is not None else NocsStage(config)
     masks = None if config.masks == "gt" else _MaskFolder(config.masks)
     result = run_slam(sequence, SLAM_PROFILES[config.slam_profile](), progress=progress, scale=config.scale)
     for event in result.events:
@@ -166,16 +189,18 @@ def slam_keyframes(sequence: Sequence, config: RunConfig,
         frame = sequence.frame(skf.frame_index)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else skf.depth_m)
-        nocs, mask, ids, classes, handles = _frame_labels(frame, sequence, masks, depth.shape)
+        nocs, mask, ids, classes, handles = _frame_labels(frame, sequence, masks, depth.shape, stage)
         yield Keyframe(index=k, frame_index=skf.frame_index, timestamp_s=skf.timestamp_s,
                        T_world_cam=skf.T_world_cam, depth_m=depth, mask=mask, nocs=nocs, instance_ids=ids,
                        class_ids=classes, scores=(1.0,) * len(ids), handle_visible=handles,
                        covariance_rel=skf.covariance_rel), frame
 
 
-def oracle_keyframes(sequence: Sequence, config: RunConfig) -> Iterator[tuple[Keyframe, Frame]]:
+def oracle_keyframes(sequence: Sequence, config: RunConfig,
+                     stage: NocsStage | None = None) -> Iterator[tuple[Keyframe, Frame]]:
     """Keyframes built from the sequence's ground truth as the config asks (see the module docstring)."""
     check_stages_available(config)
+    stage = stage if stage is not None else NocsStage(config)
     masks = None if config.masks == "gt" else _MaskFolder(config.masks)
     sigma2 = ORACLE_POSE_SIGMA ** 2
     for k, index in enumerate(keyframe_frame_indices(len(sequence), config.keyframe_every)):
@@ -183,7 +208,7 @@ def oracle_keyframes(sequence: Sequence, config: RunConfig) -> Iterator[tuple[Ke
         T_world_cam = _require(frame.T_world_cam, "ground-truth camera pose", frame, sequence)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else _require(frame.depth_m, "sensor depth", frame, sequence))
-        nocs, mask, ids, classes, handles = _frame_labels(frame, sequence, masks, depth.shape)
+        nocs, mask, ids, classes, handles = _frame_labels(frame, sequence, masks, depth.shape, stage)
         yield Keyframe(index=k, frame_index=index, timestamp_s=frame.timestamp_s, T_world_cam=T_world_cam,
                        depth_m=depth, mask=mask, nocs=nocs, instance_ids=ids, class_ids=classes,
                        scores=(1.0,) * len(ids), handle_visible=handles,
@@ -195,15 +220,16 @@ def run(sequence: Sequence, config: RunConfig,
     """Run the pipeline on a sequence. ``progress(done, total)`` is called after each keyframe."""
     start = time.perf_counter()
     check_stages_available(config)
+    stage = NocsStage(config)
     fusion = ObjectFusion(sequence.intrinsics, config.fusion, np.random.default_rng(config.seed))
     n_keyframes = len(keyframe_frame_indices(len(sequence), config.keyframe_every))
     frame_indices, timestamps, ground_truth, T_gt = [], [], [], []
     load_s = 0.0
     t_load = time.perf_counter()
     if config.oracle_poses:
-        source = oracle_keyframes(sequence, config)
+        source = oracle_keyframes(sequence, config, stage)
     else:  # the SLAM reports progress over frames; the object stage's keyframes follow quickly
-        source = slam_keyframes(sequence, config, progress)
+        source = slam_keyframes(sequence, config, stage, progress)
         progress = None
     for keyframe, frame in source:
         load_s += time.perf_counter() - t_load
@@ -216,7 +242,8 @@ def run(sequence: Sequence, config: RunConfig,
             progress(len(frame_indices), n_keyframes)
         t_load = time.perf_counter()
     fused = fusion.finish()
-    timings = {"load": load_s, **fused.timings_s, "total": time.perf_counter() - start}
+    timings = {"load": load_s - stage.seconds, "nocs": stage.seconds, **fused.timings_s,
+               "total": time.perf_counter() - start}
     T_world_cam_gt = np.stack(T_gt) if T_gt and all(T is not None for T in T_gt) else None
     return RunResult(sequence_name=sequence.name, frame_indices=np.array(frame_indices, dtype=np.int64),
                      timestamps_s=np.array(timestamps, dtype=np.float64), T_world_cam=fused.T_world_cam,

@@ -22,6 +22,7 @@ VERB_MODULES = (
     "mvrope.cli.demo",
     "mvrope.cli.run",
     "mvrope.cli.dataset",
+    "mvrope.cli.train",
 )
 
 

@@ -2,9 +2,9 @@
 
 Without ``--oracle poses`` the dense SLAM estimates the keyframes with the ``--scale`` factor
 (``depth``: sensor depth; ``stereo``: the right images; ``imu``: the IMU readings, monocular
-colour otherwise). Until the NOCS predictor arrives with its
-issue, ``--oracle nocs`` is required; without ``--oracle depth`` the sensor depth (oracle poses)
-or the SLAM's own depth is used.
+colour otherwise). Without ``--oracle nocs`` the NOCS predictor (the shipped checkpoint, or
+``--checkpoint CKPT``) predicts each keyframe's NOCS map; without ``--oracle depth`` the sensor
+depth (oracle poses) or the SLAM's own depth is used.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ def register(sub) -> None:
     p.add_argument("--slam-profile", choices=("accurate", "fast"), default="accurate",
                    help="SLAM settings: accurate (default) or fast (fewer flow edges, ~20 %% more "
                         "keyframes/s, ATE ~0.15 mm more on the small preset)")
+    p.add_argument("--checkpoint", metavar="CKPT", help="NOCS predictor checkpoint (default: the shipped one)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (0)")
     p.add_argument("--loss", choices=("l2", "huber", "gnc"), default="gnc",
                    help="pose-graph loss: l2, huber, gnc (robust to many outliers; default)")
@@ -54,7 +55,8 @@ def build_config(args):
         fusion = FusionConfig(pose_graph=PoseGraphConfig(loss=args.loss))
         return RunConfig(oracle_poses="poses" in oracles, oracle_depth="depth" in oracles,
                          oracle_nocs="nocs" in oracles, masks=args.masks, keyframe_every=args.keyframe_every,
-                         seed=args.seed, fusion=fusion, scale=args.scale, slam_profile=args.slam_profile)
+                         seed=args.seed, fusion=fusion, scale=args.scale, slam_profile=args.slam_profile,
+                         checkpoint=args.checkpoint)
     except ConfigError as exc:
         raise ConfigError(f"command line: {exc}") from None
 

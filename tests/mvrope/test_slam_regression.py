@@ -14,7 +14,7 @@ from mvrope.errors import ConfigError
 from mvrope.eval.trajectory_metrics import trajectory_metrics
 from mvrope.io.readers import read_sequence
 from mvrope.io.tum import read_tum
-from mvrope.pipeline import RunConfig, StageUnavailableError, check_stages_available
+from mvrope.pipeline import RunConfig, check_stages_available
 from mvrope.slam.grid import Grid
 from mvrope.slam.scale_depth import depth_prior
 from mvrope.slam.slam import LOST_TEXTURE, ImuInitializationError, run_slam
@@ -221,11 +221,10 @@ def test_textureless_and_jumped_frames_are_reported_and_left_out_of_the_trajecto
     assert se3.ate_rmse_m < ATE_M
 
 
-def test_every_scale_factor_is_available_and_the_nocs_predictor_is_not_yet():
+def test_every_scale_factor_is_available_with_and_without_the_nocs_oracle():
     for scale in ("depth", "stereo", "imu"):
         check_stages_available(RunConfig(oracle_nocs=True, scale=scale))
-    with pytest.raises(StageUnavailableError, match="NOCS predictor"):
-        check_stages_available(RunConfig(scale="imu"))
+        check_stages_available(RunConfig(scale=scale))
     with pytest.raises(ConfigError, match="slam_profile must be one of accurate, fast, got 'quick'"):
         RunConfig(slam_profile="quick")
 

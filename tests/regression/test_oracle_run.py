@@ -314,18 +314,22 @@ def test_mvrope_run_with_a_mask_folder_matches_gt_masks(sequence_path, tmp_path)
 
 
 @pytest.mark.parametrize("oracles, stage", [
-    ((), "NOCS predictor"),  # the SLAM runs, but no predictor gives NOCS maps yet
-    (("--oracle", "poses"), "NOCS predictor"),
+    (("--checkpoint", "{tmp}/missing.pt"), "missing.pt: checkpoint not found"),
+    (("--oracle", "poses", "--checkpoint", "{tmp}/truncated.pt"), "truncated.pt: not a readable checkpoint"),
     (("--scale", "imu", "--oracle", "nocs"), "no IMU readings"),  # this sequence has no imu.csv
 ])
-def test_mvrope_run_without_oracles_exits_2_with_one_line_and_writes_nothing(sequence_path, tmp_path, capsys,
-                                                                              oracles, stage):
+def test_mvrope_run_with_bad_input_exits_2_with_one_line_and_writes_nothing(sequence_path, tmp_path, capsys,
+                                                                             oracles, stage):
+    inputs = tmp_path / "inputs"
+    inputs.mkdir()
+    (inputs / "truncated.pt").write_bytes(b"PK\x03\x04" + bytes(100))  # a zip header, then nothing
+    oracles = tuple(o.format(tmp=inputs) for o in oracles)
     out = tmp_path / "out"
     capsys.readouterr()
     assert mvrope_main(["run", str(sequence_path), "--out", str(out), *oracles]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and stage in err
-    assert not out.exists() and list(tmp_path.iterdir()) == []
+    assert not out.exists() and list(tmp_path.iterdir()) == [inputs]
 
 
 def test_mvrope_run_refuses_a_non_empty_output_folder(sequence_path, tmp_path, capsys):
@@ -335,3 +339,45 @@ def test_mvrope_run_refuses_a_non_empty_output_folder(sequence_path, tmp_path, c
     assert run_cli(sequence_path, out) == 2
     assert "not empty" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+@pytest.fixture(scope="module")
+def random_checkpoint(tmp_path_factory):
+    """A small predictor with seeded random weights: enough to check the plumbing, not accuracy."""
+    import torch
+
+    from mvrope.objects.nocs_checkpoint import Checkpoint, save_checkpoint
+    from mvrope.objects.nocs_net import NocsNet, NocsNetConfig
+
+    torch.manual_seed(0)
+    config = NocsNetConfig(input_height=48, input_width=64, base_channels=4, head_channels=8)
+    path = tmp_path_factory.mktemp("ckpt") / "random.pt"
+    save_checkpoint(path, Checkpoint(net=config, weights=NocsNet(config).state_dict(), info={}))
+    return path
+
+
+def test_keyframes_without_the_nocs_oracle_carry_the_predictors_maps(sequence_path, random_checkpoint):
+    from mvrope.io.readers import read_sequence
+    from mvrope.objects.nocs_predictor import NocsPredictor
+
+    seq = read_sequence(sequence_path)
+    config = RunConfig(oracle_poses=True, keyframe_every=3, checkpoint=str(random_checkpoint))
+    predictor = NocsPredictor.load(random_checkpoint)
+    for keyframe, frame in oracle_keyframes(seq, config):
+        expected = predictor.predict(frame.color_rgb, frame.mask, keyframe.instance_ids, keyframe.class_ids)
+        np.testing.assert_array_equal(keyframe.nocs, expected)
+        on = np.isin(keyframe.mask, keyframe.instance_ids)
+        assert np.isfinite(keyframe.nocs[on]).all() and np.isnan(keyframe.nocs[~on]).all()
+        assert not np.allclose(keyframe.nocs[on], frame.nocs[on], atol=0.05)  # not the ground truth
+
+
+def test_mvrope_run_with_a_checkpoint_writes_every_output_and_times_the_predictor(sequence_path, random_checkpoint,
+                                                                                tmp_path):
+    out = tmp_path / "out"
+    code = mvrope_main(["run", str(sequence_path), "--out", str(out), "--oracle", "poses", "--keyframe-every", "3",
+                        "--checkpoint", str(random_checkpoint), "--no-progress"])
+    assert code == 0
+    assert {p.name for p in out.iterdir()} == {"trajectory.txt", "objects.json", "results", "metrics.json",
+                                               "report.png"}
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["timings_s"]["nocs"] > 0 and metrics["config"]["checkpoint"] == str(random_checkpoint)

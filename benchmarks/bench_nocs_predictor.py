@@ -1,0 +1,153 @@
+"""The NOCS predictor's figures (issue 12): single-view NOCS mAP on held-out generated views, the
+fused multi-view mAP on generated sequences, and the inference time per keyframe.
+
+1. Single view: every view of the test split of a CAMERA-style set (other scene seeds and other
+   object instances than training; ground-truth masks; ideal depth): NOCS from the predictor,
+   RANSAC-Umeyama on the depth, the project's NOCS mAP, all seven metrics and per category.
+   Baseline in the same run: the ground-truth NOCS maps through the same registration (the
+   ceiling the predictor is measured against).
+2. Fused: ``mvrope run --oracle poses`` (ground-truth camera poses, the sequence's structured-light
+   depth, the predictor's NOCS) on generated small-preset sequences (held-out seeds and shapes),
+   the fused objects' mAP over the keyframes against the same keyframes' single-view poses.
+3. Time of ``NocsPredictor.predict`` per 640x480 view (median over views with 6 objects or more,
+   one ROI batch per view), on this CPU. Say whether anything else was running.
+
+    python benchmarks/bench_nocs_predictor.py [--checkpoint CKPT] [--test build/nocs-camera/test]
+        [--sequences 4] [--frames 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mvrope.eval.nocs_eval import TABLE_KEYS, evaluate_nocs
+from mvrope.io.nocs_results import NocsResult
+from mvrope.objects.nocs_predictor import NocsPredictor
+from mvrope.types import CATEGORIES
+from training.nocs_dataset import find_views
+from training.nocs_evaluation import score_view
+
+GOALS_SINGLE = {"iou50": 85.0, "5deg5cm": 45.0, "10deg5cm": 65.0}
+GOALS_FUSED = {"5deg5cm": 60.0, "10deg5cm": 80.0}
+GOAL_MS = 100.0
+
+
+def table(title: str, summary: dict) -> str:
+    lines = [title, f"{'class':<8} " + " ".join(f"{k:>8}" for k in TABLE_KEYS)]
+    for name in CATEGORIES:
+        row = summary["per_class"][name]
+        lines.append(f"{name:<8} " + " ".join(f"{row[k]:>8.1f}" for k in TABLE_KEYS))
+    lines.append(f"{'mean':<8} " + " ".join(f"{summary['mean'][k]:>8.1f}" for k in TABLE_KEYS))
+    return "\n".join(lines)
+
+
+def single_view(predictor: NocsPredictor, test_dir: Path, max_views: int | None) -> tuple[dict, dict, list]:
+    views = [v for v in find_views(test_dir) if v.path("gt.pkl").is_file()]
+    views = views[:max_views] if max_views else views
+    rng_p, rng_g = np.random.default_rng(0), np.random.default_rng(0)
+    pred, gt, times = [], [], []
+    for n, view in enumerate(views, start=1):
+        scored = score_view(view, predictor, rng_p)
+        pred.append(scored.result)
+        times.append((len(scored.result.gt_class_ids), scored.predict_s))
+        gt.append(score_view(view, None, rng_g).result)
+        if n % 50 == 0:
+            print(f"  {n}/{len(views)} views", flush=True)
+    return evaluate_nocs(pred).summary(), evaluate_nocs(gt).summary(), times
+
+
+def single_view_results_of_run(result) -> list[NocsResult]:
+    """Per keyframe of a run: its single-view registrations as predictions, against the same
+    ground truth as the fused results."""
+    out = []
+    for k, gts in enumerate(result.ground_truth):
+        gts = [g for g in gts if g.T_cam_obj_sim3 is not None and g.nocs_extents is not None]
+        obs = [o for o in result.observations if o.keyframe == k and o.has_pose]
+        RTs = np.array([o.T_cam_obj_sim3 for o in obs], dtype=np.float64).reshape(-1, 4, 4)
+        RTs[:, 3] = [0.0, 0.0, 0.0, 1.0]
+        out.append(NocsResult(
+            gt_class_ids=np.array([g.class_id for g in gts], dtype=np.int64),
+            gt_RTs=np.array([g.T_cam_obj_sim3 for g in gts], dtype=np.float64).reshape(-1, 4, 4),
+            gt_scales=np.array([g.nocs_extents for g in gts], dtype=np.float64).reshape(-1, 3),
+            gt_handle_visibility=np.array([g.handle_visible for g in gts], dtype=bool),
+            pred_class_ids=np.array([o.class_id for o in obs], dtype=np.int64), pred_RTs=RTs,
+            pred_scales=np.array([o.nocs_extents for o in obs], dtype=np.float64).reshape(-1, 3),
+            pred_scores=np.array([o.score for o in obs], dtype=np.float64)))
+    return out
+
+
+def fused_sequences(checkpoint: str | None, n_sequences: int, frames: int) -> tuple[dict, dict]:
+    import tomllib
+
+    from mvrope.io.readers import read_sequence
+    from mvrope.pipeline import RunConfig, run, run_nocs_results
+    from sim.config import PRESET_DIR, scene_config_from_dict
+    from sim.generator import generate_sequence
+
+    fused, single = [], []
+    config = RunConfig(oracle_poses=True, keyframe_every=5, checkpoint=checkpoint)
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(n_sequences):
+            d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
+            d.update(frames=frames, seed=9100 + i)  # held-out seeds: shapes drawn from their own streams
+            d["sensors"] = {"depth": "structure"}
+            out = Path(tmp) / f"seq{i}"
+            generate_sequence(scene_config_from_dict(d), out)
+            result = run(read_sequence(out), config)
+            fused += run_nocs_results(result)
+            single += single_view_results_of_run(result)
+            print(f"  sequence {i + 1}/{n_sequences}: {len(result.frame_indices)} keyframes, "
+                  f"{len(result.objects)} objects", flush=True)
+    return evaluate_nocs(fused).summary(), evaluate_nocs(single).summary()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", help="predictor checkpoint (default: the shipped one)")
+    parser.add_argument("--test", default="build/nocs-camera/test", help="held-out views (NOCS layout)")
+    parser.add_argument("--max-views", type=int, help="score at most this many test views")
+    parser.add_argument("--sequences", type=int, default=4, help="generated sequences for the fused figure (0: skip)")
+    parser.add_argument("--frames", type=int, default=60, help="frames per sequence (every 5th a keyframe)")
+    parser.add_argument("--json", help="also write the figures to this JSON file (for training.ship --scores)")
+    args = parser.parse_args()
+    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start")
+    predictor = NocsPredictor.load(args.checkpoint)
+    print(f"checkpoint: {predictor.source}; trained {predictor.info.get('steps')} steps on "
+          f"{predictor.info.get('n_train_views')} views; network {predictor.config}")
+    t0 = time.perf_counter()
+    pred, ceiling, times = single_view(predictor, Path(args.test), args.max_views)
+    print(table(f"\nsingle view, predictor ({len(times)} test views)", pred))
+    print(table("\nsingle view, ground-truth NOCS through the same registration (ceiling)", ceiling))
+    print("goals: " + ", ".join(f"{k} >= {v:.0f} (now {pred['mean'][k]:.1f})" for k, v in GOALS_SINGLE.items()))
+    report = {"single_view": pred, "single_view_gt_nocs": ceiling, "n_test_views": len(times),
+              "test_dir": str(args.test)}
+    six = [t for n, t in times if n >= 6]
+    sample = six or [t for _, t in times]
+    print(f"\ninference: median {1000 * np.median(sample):.0f} ms per 640x480 view with "
+          f"{'6 or more' if six else 'any number of'} objects ({len(sample)} views; goal < {GOAL_MS:.0f} ms); "
+          f"load average now {os.getloadavg()[0]:.2f}")
+    report["inference_ms"] = 1000 * float(np.median(sample))
+    if args.sequences:
+        fused, single = fused_sequences(args.checkpoint, args.sequences, args.frames)
+        print(table("\nfused over keyframes (GT poses, structured-light depth)", fused))
+        print(table("\nsame keyframes, single view", single))
+        report.update(fused=fused, fused_single_view=single, n_sequences=args.sequences)
+        better = [k for k in TABLE_KEYS if fused["mean"][k] > single["mean"][k]]
+        print(f"fused better than single view on {len(better)}/7 metrics; goals: "
+              + ", ".join(f"{k} >= {v:.0f} (now {fused['mean'][k]:.1f})" for k, v in GOALS_FUSED.items()))
+    print(f"\nwall {time.perf_counter() - t0:.0f} s; load average at the end {os.getloadavg()[0]:.2f}")
+    if args.json:
+        from mvrope.io.atomic import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""NOCS maps from a colour image and instance masks: the trained network at inference.
+
+All ROIs of one image go through the network in one batch: one encoder pass, one pass of each
+head. Each ROI's 32 x 32 prediction is resized back to its box (bilinear) and kept on the
+instance's own mask pixels, as the authors' inference does.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from mvrope.objects.nocs_checkpoint import build_network, load_checkpoint, shipped_checkpoint_path
+from mvrope.objects.nocs_net import NocsNet, decode_bins
+from mvrope.objects.roi_crop import crop_nearest, instance_box, paste_roi, roi_grids
+
+log = logging.getLogger(__name__)
+
+
+class NocsPredictor:
+    """A loaded NOCS network; :meth:`predict` is its per-image entry point."""
+
+    def __init__(self, net: NocsNet, source: str = "", info: dict | None = None):
+        self.net = net.eval()
+        self.config = net.config
+        self.source = source
+        self.info = dict(info or {})
+        self.device = next(net.parameters()).device
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, device: str | None = None) -> "NocsPredictor":
+        """The checkpoint at ``path`` (the shipped one when None); errors name the file."""
+        path = Path(path) if path is not None else shipped_checkpoint_path()
+        checkpoint = load_checkpoint(path)
+        net = build_network(checkpoint, path)
+        target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        return cls(net.to(target), str(path), checkpoint.info)
+
+    @torch.inference_mode()
+    def predict(self, color_rgb: np.ndarray, mask: np.ndarray, instance_ids, class_ids) -> np.ndarray:
+        """(H, W, 3) float32 NOCS in [0, 1] on each listed instance's mask pixels, NaN elsewhere.
+
+        color_rgb : (H, W, 3) uint8; mask : (H, W) uint8 instance ids; instance_ids, class_ids :
+        the instances to predict and their NOCS class ids (1..6). An id absent from the mask is
+        skipped (its pixels stay NaN)."""
+        h, w = mask.shape
+        if color_rgb.shape[:2] != (h, w):
+            raise ValueError(f"colour {color_rgb.shape[:2]} and mask {mask.shape} sizes differ")
+        out = np.full((h, w, 3), np.nan, dtype=np.float32)
+        s = self.config.roi_size
+        boxes, masks, classes, pixels = [], [], [], []
+        for inst_id, class_id in zip(instance_ids, class_ids):
+            inst = mask == inst_id
+            box = instance_box(inst)
+            if box is None:
+                continue
+            boxes.append(box)
+            masks.append(crop_nearest(inst, box, s).astype(np.float32))
+            classes.append(int(class_id))
+            pixels.append(inst)
+        if not boxes:
+            return out
+        image = cv2.resize(color_rgb, (self.config.input_width, self.config.input_height), interpolation=cv2.INTER_AREA)
+        image_t = torch.from_numpy(image.transpose(2, 0, 1).astype(np.float32) / 255.0)[None].to(self.device)
+        n = len(boxes)
+        output = self.net(image_t, roi_grids(boxes, w, h, s).to(self.device),
+                          torch.zeros(n, dtype=torch.long, device=self.device),
+                          torch.from_numpy(np.stack(masks))[:, None].to(self.device),
+                          torch.tensor(classes, dtype=torch.long, device=self.device))
+        nocs = (decode_bins(output) if self.config.n_bins else output).cpu().numpy()  # (N, 3, S, S)
+        for values, box, inst in zip(nocs, boxes, pixels):
+            paste_roi(values.transpose(1, 2, 0), box, inst, out)
+        return out
