@@ -39,12 +39,26 @@ GOALS_FUSED = {"5deg5cm": 60.0, "10deg5cm": 80.0}
 GOAL_MS = 100.0
 
 
+def summarise(evaluation) -> dict:
+    """The evaluation's summary plus the mean over the classes present (the official mean counts
+    an absent class as 0) and the ground-truth count per class."""
+    summary = evaluation.summary()
+    present = [name for name, n in zip(CATEGORIES, evaluation.n_gt) if n]
+    summary["mean_present"] = {k: float(np.mean([summary["per_class"][c][k] for c in present]))
+                               for k in TABLE_KEYS} if present else {}
+    summary["n_gt"] = {name: int(n) for name, n in zip(CATEGORIES, evaluation.n_gt)}
+    return summary
+
+
 def table(title: str, summary: dict) -> str:
-    lines = [title, f"{'class':<8} " + " ".join(f"{k:>8}" for k in TABLE_KEYS)]
+    lines = [title, f"{'class':<14} {'n_gt':>5} " + " ".join(f"{k:>8}" for k in TABLE_KEYS)]
     for name in CATEGORIES:
         row = summary["per_class"][name]
-        lines.append(f"{name:<8} " + " ".join(f"{row[k]:>8.1f}" for k in TABLE_KEYS))
-    lines.append(f"{'mean':<8} " + " ".join(f"{summary['mean'][k]:>8.1f}" for k in TABLE_KEYS))
+        lines.append(f"{name:<14} {summary['n_gt'][name]:>5} " + " ".join(f"{row[k]:>8.1f}" for k in TABLE_KEYS))
+    lines.append(f"{'mean':<14} {sum(summary['n_gt'].values()):>5} "
+                 + " ".join(f"{summary['mean'][k]:>8.1f}" for k in TABLE_KEYS))
+    if summary["mean_present"] and min(summary["n_gt"].values()) == 0:
+        lines.append(f"{'mean (present)':<14} {'':>5} " + " ".join(f"{summary['mean_present'][k]:>8.1f}" for k in TABLE_KEYS))
     return "\n".join(lines)
 
 
@@ -60,7 +74,27 @@ def single_view(predictor: NocsPredictor, test_dir: Path, max_views: int | None)
         gt.append(score_view(view, None, rng_g).result)
         if n % 50 == 0:
             print(f"  {n}/{len(views)} views", flush=True)
-    return evaluate_nocs(pred).summary(), evaluate_nocs(gt).summary(), times
+    return summarise(evaluate_nocs(pred)), summarise(evaluate_nocs(gt)), times
+
+
+def time_predictions(predictor: NocsPredictor, test_dir: Path, n_views: int = 60) -> list[float]:
+    """Seconds of ``predict`` on test views with 6 objects or more, one after another."""
+    from mvrope.io.readers.nocs_dataset import read_nocs_mask, read_nocs_meta
+    from training.nocs_dataset import read_color
+
+    times = []
+    for view in find_views(test_dir):
+        mask = read_nocs_mask(view.path("mask.png"))
+        rows = [r for r in read_nocs_meta(view.path("meta.txt")) if r.class_id and (mask == r.inst_id).any()]
+        if len(rows) < 6:
+            continue
+        color = read_color(view.path("color.png"))
+        t0 = time.perf_counter()
+        predictor.predict(color, mask, [r.inst_id for r in rows], [r.class_id for r in rows])
+        times.append(time.perf_counter() - t0)
+        if len(times) == n_views:
+            break
+    return times
 
 
 def single_view_results_of_run(result) -> list[NocsResult]:
@@ -91,21 +125,29 @@ def fused_sequences(checkpoint: str | None, n_sequences: int, frames: int) -> tu
     from sim.config import PRESET_DIR, scene_config_from_dict
     from sim.generator import generate_sequence
 
+    from mvrope.errors import ConfigError
+
     fused, single = [], []
     config = RunConfig(oracle_poses=True, keyframe_every=5, checkpoint=checkpoint)
+    seeds = iter(range(9100, 9200))  # held-out seeds: shapes drawn from their own streams
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(n_sequences):
-            d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
-            d.update(frames=frames, seed=9100 + i)  # held-out seeds: shapes drawn from their own streams
-            d["sensors"] = {"depth": "structure"}
             out = Path(tmp) / f"seq{i}"
-            generate_sequence(scene_config_from_dict(d), out)
+            while True:
+                d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
+                d.update(frames=frames, seed=next(seeds))
+                d["sensors"] = {"depth": "structure"}
+                try:
+                    generate_sequence(scene_config_from_dict(d), out)
+                    break
+                except ConfigError as exc:  # a draw whose objects do not fit the table: the next seed
+                    print(f"  seed {d['seed']} skipped: {exc}")
             result = run(read_sequence(out), config)
             fused += run_nocs_results(result)
             single += single_view_results_of_run(result)
-            print(f"  sequence {i + 1}/{n_sequences}: {len(result.frame_indices)} keyframes, "
+            print(f"  sequence {i + 1}/{n_sequences} (seed {d['seed']}): {len(result.frame_indices)} keyframes, "
                   f"{len(result.objects)} objects", flush=True)
-    return evaluate_nocs(fused).summary(), evaluate_nocs(single).summary()
+    return summarise(evaluate_nocs(fused)), summarise(evaluate_nocs(single))
 
 
 def main() -> None:
@@ -113,7 +155,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", help="predictor checkpoint (default: the shipped one)")
     parser.add_argument("--test", default="build/nocs-camera/test", help="held-out views (NOCS layout)")
     parser.add_argument("--max-views", type=int, help="score at most this many test views")
-    parser.add_argument("--sequences", type=int, default=4, help="generated sequences for the fused figure (0: skip)")
+    parser.add_argument("--sequences", type=int, default=6, help="generated sequences for the fused figure (0: skip)")
     parser.add_argument("--frames", type=int, default=60, help="frames per sequence (every 5th a keyframe)")
     parser.add_argument("--json", help="also write the figures to this JSON file (for training.ship --scores)")
     args = parser.parse_args()
@@ -130,10 +172,14 @@ def main() -> None:
               "test_dir": str(args.test)}
     six = [t for n, t in times if n >= 6]
     sample = six or [t for _, t in times]
-    print(f"\ninference: median {1000 * np.median(sample):.0f} ms per 640x480 view with "
-          f"{'6 or more' if six else 'any number of'} objects ({len(sample)} views; goal < {GOAL_MS:.0f} ms); "
+    alone = time_predictions(predictor, Path(args.test))
+    print(f"\ninference per 640x480 view with 6 or more objects (goal < {GOAL_MS:.0f} ms): median "
+          f"{1000 * np.median(alone):.0f} ms, p90 {1000 * np.percentile(alone, 90):.0f} ms, predictions back to "
+          f"back ({len(alone)} views); {1000 * np.median(sample):.0f} ms inside the scoring loop above, where "
+          f"each follows a registration (numpy's and torch's thread pools then share the two cores); "
           f"load average now {os.getloadavg()[0]:.2f}")
-    report["inference_ms"] = 1000 * float(np.median(sample))
+    report["inference_ms"] = 1000 * float(np.median(alone))
+    report["inference_ms_after_registration"] = 1000 * float(np.median(sample))
     if args.sequences:
         fused, single = fused_sequences(args.checkpoint, args.sequences, args.frames)
         print(table("\nfused over keyframes (GT poses, structured-light depth)", fused))

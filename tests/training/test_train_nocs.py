@@ -17,11 +17,12 @@ from training.train_nocs import TrainConfig, learning_rate, train
 TINY_NET = NocsNetConfig(input_height=64, input_width=80, base_channels=8, head_channels=16, roi_size=16)
 TINY = TrainConfig(steps=300, batch_size=4, lr=3e-3, warmup_steps=20, val_every=150, checkpoint_every=100,
                    val_views=8, workers=0, net=TINY_NET)
-LOSS_BOUND = 2.6
+LOSS_BOUND = 1.5
 """Smoothed cross-entropy after 300 steps, per pixel and coordinate: it starts at ln 32 = 3.47 (no
-knowledge of the bins); a network that stops learning stays near that."""
+knowledge of the bins) and measured 1.0 here (a network that stops learning stays near 3.4)."""
 VAL_DROP = 0.8
-"""The validation error at the end must be below this fraction of the error at step 0."""
+"""The validation error at the end must be below this fraction of the error at step 0 (measured
+0.26 -> 0.15, a ratio of 0.58: the held-out folder's shapes are new to the network)."""
 
 SCENE = """
 seed = {seed}
@@ -135,3 +136,23 @@ def test_resume_without_a_checkpoint_and_bad_options_are_one_line_errors(data, t
         err = capsys.readouterr().err.strip()
         assert code == 2 and len(err.splitlines()) == 1 and words in err, (extra, err)
     assert not (tmp_path / "c.pt").exists()
+
+
+def test_shipped_form_is_smaller_and_resumes(data, tmp_path):
+    import shutil
+
+    from training.train_nocs import ship_checkpoint
+
+    short = dataclasses.replace(TINY, steps=4, val_every=4, checkpoint_every=4)
+    train([data], tmp_path / "run.pt", short)
+    ship_checkpoint(tmp_path / "run.pt", tmp_path / "shipped.pt", scores={"single_view": {"iou50": 1.0}})
+    shipped = load_checkpoint(tmp_path / "shipped.pt")
+    moments = [v for s in shipped.training["optimizer"]["state"].values() for k, v in s.items() if k != "step"]
+    assert moments and all(m.dtype == torch.bfloat16 for m in moments)
+    assert (tmp_path / "shipped.pt").stat().st_size < (tmp_path / "run.pt").stat().st_size
+    assert shipped.info["scores"] == {"single_view": {"iou50": 1.0}}
+    for key, value in load_checkpoint(tmp_path / "run.pt").weights.items():
+        torch.testing.assert_close(shipped.weights[key], value, atol=0, rtol=0)  # weights in full
+    shutil.copy(tmp_path / "shipped.pt", tmp_path / "resumed.pt")
+    resumed = train([data], tmp_path / "resumed.pt", dataclasses.replace(short, steps=6), resume=True)
+    assert resumed.steps == 6
