@@ -234,15 +234,14 @@ def train(data_dirs: list[str | Path], out: str | Path, config: TrainConfig, res
         state = stored.training
         config = dataclasses.replace(TrainConfig.from_dict(state["config"]), steps=config.steps)
     torch.manual_seed(config.seed)
-    net = NocsNet(config.net)
-    if init is not None:
+    if init is not None:  # fine-tuning keeps the network of the checkpoint it starts from
         source = load_checkpoint(init)
-        if source.net != config.net:
-            config = dataclasses.replace(config, net=source.net)
-            net = NocsNet(config.net)
+        config = dataclasses.replace(config, net=source.net)
         net = build_network(source, init)
-    if state is not None:
+    elif state is not None:
         net = build_network(stored, out)
+    else:
+        net = NocsNet(config.net)
     net.to(device).train()
     optimiser = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     step, history, loss_ema = 0, [], float("nan")
