@@ -7,7 +7,8 @@ github.com/hughw19/NOCS_CVPR2019, and of the papers that reuse its evaluation):
     pred_class_ids (P,), pred_RTs (P, 4, 4), pred_scales (P, 3), pred_scores (P,)
 
 Other keys (``pred_bboxes``, ``image_path``, ``inst_ids``, ...) are ignored on reading. Pickles
-can run code when loaded: read only results you trust.
+are read through :mod:`mvrope.io.safe_pickle`, which refuses anything but numpy arrays and builtin
+containers, so a crafted file cannot run code.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 
 from mvrope.errors import InputFileError
 from mvrope.io.atomic import write_bytes_atomic
+from mvrope.io.safe_pickle import RefusedPickleError, safe_load
 from mvrope.types import CATEGORIES
 
 REQUIRED_KEYS: tuple[str, ...] = (
@@ -151,11 +153,14 @@ def read_pickle_dict(path: str | os.PathLike) -> dict:
     try:
         with open(path, "rb") as f:
             # latin1 lets numpy arrays pickled by Python 2 (older NOCS releases) load.
-            data = pickle.load(f, encoding="latin1")
+            data = safe_load(f, encoding="latin1")
     except FileNotFoundError:
         raise InputFileError(path, "file not found") from None
     except OSError as exc:
         raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from None
+    except RefusedPickleError as exc:
+        raise InputFileError(path, f"not loaded: it names {exc.module}.{exc.name}, which a NOCS pickle never "
+                                   f"needs (only numpy arrays and builtin containers are allowed)") from None
     except Exception as exc:  # a truncated or foreign pickle fails in many ways
         detail = " ".join(str(exc).split())
         raise InputFileError(path, f"not a readable pickle ({type(exc).__name__}: {detail})") from None
