@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 
 from mvrope.eval.nocs_eval import TABLE_KEYS, evaluate_nocs
-from mvrope.io.nocs_results import NocsResult
 from mvrope.objects.nocs_predictor import NocsPredictor
 from mvrope.types import CATEGORIES
 from training.nocs_dataset import find_views
@@ -97,30 +96,11 @@ def time_predictions(predictor: NocsPredictor, test_dir: Path, n_views: int = 60
     return times
 
 
-def single_view_results_of_run(result) -> list[NocsResult]:
-    """Per keyframe of a run: its single-view registrations as predictions, against the same
-    ground truth as the fused results."""
-    out = []
-    for k, gts in enumerate(result.ground_truth):
-        gts = [g for g in gts if g.T_cam_obj_sim3 is not None and g.nocs_extents is not None]
-        obs = [o for o in result.observations if o.keyframe == k and o.has_pose]
-        RTs = np.array([o.T_cam_obj_sim3 for o in obs], dtype=np.float64).reshape(-1, 4, 4)
-        RTs[:, 3] = [0.0, 0.0, 0.0, 1.0]
-        out.append(NocsResult(
-            gt_class_ids=np.array([g.class_id for g in gts], dtype=np.int64),
-            gt_RTs=np.array([g.T_cam_obj_sim3 for g in gts], dtype=np.float64).reshape(-1, 4, 4),
-            gt_scales=np.array([g.nocs_extents for g in gts], dtype=np.float64).reshape(-1, 3),
-            gt_handle_visibility=np.array([g.handle_visible for g in gts], dtype=bool),
-            pred_class_ids=np.array([o.class_id for o in obs], dtype=np.int64), pred_RTs=RTs,
-            pred_scales=np.array([o.nocs_extents for o in obs], dtype=np.float64).reshape(-1, 3),
-            pred_scores=np.array([o.score for o in obs], dtype=np.float64)))
-    return out
-
-
 def fused_sequences(checkpoint: str | None, n_sequences: int, frames: int) -> tuple[dict, dict]:
     import tomllib
 
     from mvrope.io.readers import read_sequence
+    from mvrope.eval.run_evaluation import single_view_nocs_results
     from mvrope.pipeline import RunConfig, run, run_nocs_results
     from sim.config import PRESET_DIR, scene_config_from_dict
     from sim.generator import generate_sequence
@@ -144,7 +124,7 @@ def fused_sequences(checkpoint: str | None, n_sequences: int, frames: int) -> tu
                     print(f"  seed {d['seed']} skipped: {exc}")
             result = run(read_sequence(out), config)
             fused += run_nocs_results(result)
-            single += single_view_results_of_run(result)
+            single += single_view_nocs_results(result)
             print(f"  sequence {i + 1}/{n_sequences} (seed {d['seed']}): {len(result.frame_indices)} keyframes, "
                   f"{len(result.objects)} objects", flush=True)
     return summarise(evaluate_nocs(fused)), summarise(evaluate_nocs(single))

@@ -1,4 +1,4 @@
-"""The MV-ROPE pipeline: ``run(sequence, config) -> RunResult``, and its evaluation.
+"""The MV-ROPE pipeline: ``run(sequence, config) -> RunResult``, its stages in order.
 
 Stages in order (../shared/DESIGN.md, "The two flows"): keyframes with poses and metric depth
 (the SLAM), masks and NOCS maps (the segmentation and the NOCS predictor), then the object stage
@@ -11,9 +11,8 @@ dense SLAM (:mod:`mvrope.slam`) gives the keyframes, with the scale factor ``sca
 keyframe's NOCS map from its colour image and masks. Without ``oracle_depth`` the oracle path's depth is the sequence's sensor
 depth (noisy) and the SLAM's is its own metric depth.
 
-:func:`evaluate_run` scores a run against the ground truth it carries: NOCS mAP of the
-per-keyframe results (:mod:`mvrope.eval`), per-object pose errors of the fused objects, the
-single-view errors for comparison, the trajectory error, and the timings.
+Timings (s) per stage: "load" (reading frames, masks), "slam", "nocs" (the predictor), then the
+object stage's. Scoring is :func:`mvrope.eval.run_evaluation.evaluate_run`.
 """
 
 from __future__ import annotations
@@ -21,32 +20,22 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections import Counter
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Iterator
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from mvrope.errors import ConfigError, InputFileError
-from mvrope.eval.iou3d import nocs_iou
-from mvrope.eval.nocs_eval import NocsEvaluation, evaluate_nocs
-from mvrope.eval.nocs_pose_errors import rotation_translation_errors
-from mvrope.eval.trajectory_metrics import align_poses, trajectory_metrics
+from mvrope.io.mask_folder import MaskFolder
 from mvrope.io.nocs_results import NocsResult
-from mvrope.io.sequence_folder import frame_stem, read_mask_png, read_meta
 from mvrope.objects.fusion import FusionConfig, ObjectFusion, nocs_results
-from mvrope.types import CATEGORIES, SYMMETRIC_CATEGORIES, Frame, FrameInstance, Keyframe, RunResult, Sequence
+from mvrope.types import Frame, Keyframe, RunResult, Sequence
 
 logger = logging.getLogger(__name__)
 
 ORACLE_POSE_SIGMA = 1e-6
 """Sigma (rad and m) of the camera-camera edges between ground-truth poses: they are exact to
 round-off; the sigma only has to be far below the object edges' so those do not move the cameras."""
-MATCH_GATE_FRACTION = 0.5
-"""A fused object and a ground-truth object are the same when their centres are closer than this
-fraction of the ground-truth box diagonal (distinct rigid objects cannot be that close)."""
 
 
 SCALE_SOURCES: tuple[str, ...] = ("depth", "stereo", "imu")
@@ -105,28 +94,6 @@ def keyframe_frame_indices(n_frames: int, every: int) -> list[int]:
     return list(range(0, n_frames, every))
 
 
-class _MaskFolder:
-    """Instance masks and labels from a folder: NNNN_mask.png (uint8, 255 = background) and
-    NNNN_meta.txt ("<inst_id> <class_id> [<name>]") per frame."""
-
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
-        if not self.path.is_dir():
-            raise InputFileError(self.path, "mask folder not found")
-
-    def load(self, index: int, shape: tuple[int, int]) -> tuple[np.ndarray, list[tuple[int, int]]]:
-        stem = self.path / frame_stem(index)
-        mask = read_mask_png(Path(f"{stem}_mask.png"))
-        if mask.shape != shape:
-            raise InputFileError(f"{stem}_mask.png", f"size {mask.shape[1]}x{mask.shape[0]} does not "
-                                                     f"match the sequence's {shape[1]}x{shape[0]}")
-        labels = [(inst_id, class_id) for inst_id, class_id, _ in read_meta(Path(f"{stem}_meta.txt"))]
-        for inst_id, class_id in labels:
-            if not 1 <= class_id <= len(CATEGORIES):
-                raise InputFileError(f"{stem}_meta.txt", f"class id {class_id} is not a NOCS class")
-        return mask, labels
-
-
 def _require(value, what: str, frame: Frame, sequence: Sequence):
     if value is None:
         raise InputFileError(sequence.name, f"frame {frame.index} has no {what}")
@@ -155,7 +122,7 @@ class NocsStage:
         return nocs
 
 
-def _frame_labels(frame: Frame, sequence: Sequence, masks: "_MaskFolder | None", shape, stage: NocsStage):
+def _frame_labels(frame: Frame, sequence: Sequence, masks: "MaskFolder | None", shape, stage: NocsStage):
     """(nocs, mask, instance ids, class ids, handle visibility) of a frame: labels from its ground
     truth or the mask folder, NOCS from ``stage``."""
     if masks is None:
@@ -173,18 +140,28 @@ def _frame_labels(frame: Frame, sequence: Sequence, masks: "_MaskFolder | None",
     return stage.nocs(frame, sequence, mask, ids, classes), mask, ids, classes, handles
 
 
-def slam_keyframes(sequence: Sequence, config: RunConfig, stage: NocsStage | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> Iterator[tuple[Keyframe, Frame]]:
-    """Keyframes from the dense SLAM (poses in the first keyframe's frame, metric depth, pose
-    covariances); masks and NOCS maps as the config asks. ``progress(frame, n_frames)``."""
+def run_slam_stage(sequence: Sequence, config: RunConfig, progress: Callable[[int, int], None] | None = None):
+    """The dense SLAM over the sequence with the config's scale factor and profile (a
+    :class:`mvrope.slam.slam.SlamResult`); frames it could not integrate are logged."""
     from mvrope.slam.slam import SLAM_PROFILES, run_slam
 
     check_stages_available(config)
-    stage = stage if stage is not None else NocsStage(config)
-    masks = None if config.masks == "gt" else _MaskFolder(config.masks)
     result = run_slam(sequence, SLAM_PROFILES[config.slam_profile](), progress=progress, scale=config.scale)
     for event in result.events:
         logger.warning("SLAM: frame %d not integrated (%s: %s)", event.frame_index, event.reason, event.detail)
+    return result
+
+
+def slam_keyframes(sequence: Sequence, config: RunConfig, stage: NocsStage | None = None,
+                   progress: Callable[[int, int], None] | None = None,
+                   slam=None) -> Iterator[tuple[Keyframe, Frame]]:
+    """Keyframes from the dense SLAM (poses in the first keyframe's frame, metric depth, pose
+    covariances); masks and NOCS maps as the config asks. ``slam``: a result of
+    :func:`run_slam_stage` (None: run it here, with ``progress(frame, n_frames)``)."""
+    check_stages_available(config)
+    stage = stage if stage is not None else NocsStage(config)
+    masks = None if config.masks == "gt" else MaskFolder(config.masks)
+    result = slam if slam is not None else run_slam_stage(sequence, config, progress)
     for k, skf in enumerate(result.keyframes):
         frame = sequence.frame(skf.frame_index)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
@@ -201,7 +178,7 @@ def oracle_keyframes(sequence: Sequence, config: RunConfig,
     """Keyframes built from the sequence's ground truth as the config asks (see the module docstring)."""
     check_stages_available(config)
     stage = stage if stage is not None else NocsStage(config)
-    masks = None if config.masks == "gt" else _MaskFolder(config.masks)
+    masks = None if config.masks == "gt" else MaskFolder(config.masks)
     sigma2 = ORACLE_POSE_SIGMA ** 2
     for k, index in enumerate(keyframe_frame_indices(len(sequence), config.keyframe_every)):
         frame = sequence.frame(index)
@@ -224,13 +201,21 @@ def run(sequence: Sequence, config: RunConfig,
     fusion = ObjectFusion(sequence.intrinsics, config.fusion, np.random.default_rng(config.seed))
     n_keyframes = len(keyframe_frame_indices(len(sequence), config.keyframe_every))
     frame_indices, timestamps, ground_truth, T_gt = [], [], [], []
-    load_s = 0.0
-    t_load = time.perf_counter()
+    load_s = slam_s = 0.0
+    slam_report = None
     if config.oracle_poses:
         source = oracle_keyframes(sequence, config, stage)
     else:  # the SLAM reports progress over frames; the object stage's keyframes follow quickly
-        source = slam_keyframes(sequence, config, stage, progress)
+        t_slam = time.perf_counter()
+        slam = run_slam_stage(sequence, config, progress)
+        slam_s = time.perf_counter() - t_slam
+        slam_report = {"n_frames": slam.n_frames, "n_keyframes": len(slam.keyframes),
+                       "frames_not_integrated": [e.frame_index for e in slam.events],
+                       "n_loop_edges": len(slam.loop_edges), "scale_sigma_rel": slam.scale_sigma_rel,
+                       "timings_s": dict(slam.timings_s)}
+        source = slam_keyframes(sequence, config, stage, slam=slam)
         progress = None
+    t_load = time.perf_counter()
     for keyframe, frame in source:
         load_s += time.perf_counter() - t_load
         fusion.add_keyframe(keyframe)
@@ -242,14 +227,14 @@ def run(sequence: Sequence, config: RunConfig,
             progress(len(frame_indices), n_keyframes)
         t_load = time.perf_counter()
     fused = fusion.finish()
-    timings = {"load": load_s - stage.seconds, "nocs": stage.seconds, **fused.timings_s,
+    timings = {"load": load_s - stage.seconds, "slam": slam_s, "nocs": stage.seconds, **fused.timings_s,
                "total": time.perf_counter() - start}
     T_world_cam_gt = np.stack(T_gt) if T_gt and all(T is not None for T in T_gt) else None
     return RunResult(sequence_name=sequence.name, frame_indices=np.array(frame_indices, dtype=np.int64),
                      timestamps_s=np.array(timestamps, dtype=np.float64), T_world_cam=fused.T_world_cam,
                      objects=fused.objects, observations=fused.observations,
                      ground_truth=tuple(ground_truth), T_world_cam_gt=T_world_cam_gt, timings_s=timings,
-                     config=config.to_dict())
+                     config=config.to_dict(), slam=slam_report)
 
 
 def run_nocs_results(result: RunResult) -> list[NocsResult]:
@@ -258,145 +243,3 @@ def run_nocs_results(result: RunResult) -> list[NocsResult]:
                         result.observations, result.ground_truth)
 
 
-# ------------------------------------------------------------------ evaluation
-
-
-@dataclass(frozen=True)
-class GroundTruthObject:
-    """A ground-truth instance in the world frame (from the first keyframe that shows it)."""
-
-    inst_id: int
-    class_id: int
-    T_world_obj_sim3: np.ndarray
-    nocs_extents: np.ndarray
-    y_symmetric: bool
-
-
-def ground_truth_objects(result: RunResult) -> list[GroundTruthObject]:
-    """The run's ground-truth instances, world frame; a mug counts as symmetric when its handle
-    shows in none of the keyframes."""
-    if result.T_world_cam_gt is None:
-        return []
-    first: dict[int, tuple[FrameInstance, np.ndarray]] = {}
-    handle_seen: dict[int, bool] = {}
-    for k, instances in enumerate(result.ground_truth):
-        for inst in instances:
-            if inst.T_cam_obj_sim3 is None or inst.nocs_extents is None:
-                continue
-            first.setdefault(inst.inst_id, (inst, result.T_world_cam_gt[k] @ inst.T_cam_obj_sim3))
-            handle_seen[inst.inst_id] = handle_seen.get(inst.inst_id, False) or bool(inst.handle_visible)
-    out = []
-    for inst_id, (inst, T) in sorted(first.items()):
-        category = CATEGORIES[inst.class_id - 1]
-        sym = category in SYMMETRIC_CATEGORIES or (category == "mug" and not handle_seen[inst_id])
-        out.append(GroundTruthObject(inst_id, inst.class_id, T, np.asarray(inst.nocs_extents), sym))
-    return out
-
-
-def match_objects(result: RunResult, gt_objects: list[GroundTruthObject],
-                  T_align: np.ndarray) -> list[tuple[int, int]]:
-    """(estimate position, gt position) pairs: same class, Hungarian on centre distance, gated."""
-    if not result.objects or not gt_objects:
-        return []
-    cost = np.full((len(result.objects), len(gt_objects)), np.inf)
-    for a, est in enumerate(result.objects):
-        centre = (T_align @ est.T_world_obj)[:3, 3]
-        for b, gt in enumerate(gt_objects):
-            diagonal = np.cbrt(np.linalg.det(gt.T_world_obj_sim3[:3, :3]))
-            d = np.linalg.norm(centre - gt.T_world_obj_sim3[:3, 3])
-            if gt.class_id == est.class_id and d < MATCH_GATE_FRACTION * diagonal:
-                cost[a, b] = d
-    finite = np.where(np.isfinite(cost), cost, 1e9)
-    return [(a, b) for a, b in zip(*linear_sum_assignment(finite)) if np.isfinite(cost[a, b])]
-
-
-def _median(values) -> float | None:
-    values = [v for v in values if v is not None and np.isfinite(v)]
-    return float(np.median(values)) if values else None
-
-
-def single_view_errors(result: RunResult) -> list[dict]:
-    """Per posed observation whose mask value is a ground-truth instance id (masks = gt): its
-    rotation (deg, NOCS symmetry rules) and translation (m) error in the camera frame."""
-    out = []
-    gt_by_k = [{g.inst_id: g for g in gts if g.T_cam_obj_sim3 is not None} for gts in result.ground_truth]
-    for obs in result.observations:
-        gt = gt_by_k[obs.keyframe].get(obs.source_id) if obs.keyframe < len(gt_by_k) else None
-        if not obs.has_pose or gt is None or gt.class_id != obs.class_id:
-            continue
-        category = CATEGORIES[gt.class_id - 1]
-        sym = category in SYMMETRIC_CATEGORIES or (category == "mug" and not gt.handle_visible)
-        deg, cm = rotation_translation_errors(obs.T_cam_obj_sim3[None], gt.T_cam_obj_sim3[None], np.array([sym]))
-        out.append({"keyframe": obs.keyframe, "track_id": obs.track_id, "inst_id": gt.inst_id,
-                    "rotation_error_deg": float(np.nan_to_num(deg[0])), "translation_error_m": float(cm[0]) / 100})
-    return out
-
-
-@dataclass(frozen=True)
-class RunEvaluation:
-    """metrics : the metrics.json dict; nocs : the NOCS mAP evaluation (None without ground truth)."""
-
-    metrics: dict
-    nocs: NocsEvaluation | None
-
-
-def evaluate_run(result: RunResult, results: list[NocsResult]) -> RunEvaluation:
-    """Score a run (see the module docstring); ``results`` are its per-keyframe NOCS results."""
-    metrics: dict = {"sequence": result.sequence_name, "n_keyframes": int(len(result.frame_indices)),
-                     "n_objects": len(result.objects), "seed": result.config.get("seed"),
-                     "timings_s": dict(result.timings_s), "config": result.config}
-    failures = Counter(o.failure for o in result.observations if o.failure is not None)
-    metrics["observations"] = {"n": len(result.observations),
-                               "n_posed": sum(o.has_pose for o in result.observations),
-                               "failures": dict(failures)}
-    has_gt = any(len(g) for g in result.ground_truth)
-    nocs = None
-    if has_gt:
-        nocs = evaluate_nocs(results)
-        summary = nocs.summary()
-        present = [name for name, n in zip(CATEGORIES, nocs.n_gt) if n]
-        # the official mean counts absent classes as 0; a small scene needs the mean over its own
-        mean_present = {key: float(np.mean([summary["per_class"][c][key] for c in present]))
-                        for key in summary["mean"]} if present else None
-        metrics["nocs_map"] = dict(summary, mean_present_classes=mean_present, present_classes=present,
-                                   iou_mode=nocs.iou_mode, n_images=nocs.n_images)
-    T_align = np.eye(4)
-    if result.T_world_cam_gt is not None and len(result.frame_indices) >= 2:
-        align = "none" if result.config.get("oracle_poses") else "se3"
-        try:
-            metrics["trajectory"] = trajectory_metrics(result.T_world_cam_gt, result.T_world_cam, align).to_dict()
-            if align != "none":
-                aligned, _ = align_poses(result.T_world_cam, result.T_world_cam_gt, align)
-                T_align = aligned[0] @ np.linalg.inv(result.T_world_cam[0])
-        except ValueError as exc:
-            logger.warning("no trajectory metrics: %s", exc)
-    gt_objects = ground_truth_objects(result)
-    per_object = []
-    matched = dict((a, b) for a, b in match_objects(result, gt_objects, T_align))
-    for a, est in enumerate(result.objects):
-        row = {"object_id": est.object_id, "category": est.category, "n_views": est.n_views,
-               "n_inlier_views": est.n_inlier_views, "gt_inst_id": None}
-        if a in matched:
-            gt = gt_objects[matched[a]]
-            RT = T_align @ est.T_world_obj_sim3
-            deg, cm = rotation_translation_errors(RT[None], gt.T_world_obj_sim3[None], np.array([gt.y_symmetric]))
-            iou = nocs_iou(RT[None], gt.T_world_obj_sim3[None], est.nocs_extents[None],
-                           gt.nocs_extents[None], np.array([gt.y_symmetric]))
-            gt_scale = float(np.cbrt(np.linalg.det(gt.T_world_obj_sim3[:3, :3])))
-            row.update(gt_inst_id=gt.inst_id, rotation_error_deg=float(np.nan_to_num(deg[0])),
-                       translation_error_m=float(cm[0]) / 100, scale_error_rel=est.scale_m / gt_scale - 1,
-                       iou3d=float(iou[0]))
-        per_object.append(row)
-    metrics["objects"] = per_object
-    if gt_objects:
-        metrics["objects_summary"] = {
-            "n_gt": len(gt_objects), "n_matched": len(matched),
-            "median_rotation_error_deg": _median(r.get("rotation_error_deg") for r in per_object),
-            "median_translation_error_m": _median(r.get("translation_error_m") for r in per_object)}
-    if result.config.get("masks") == "gt" and has_gt:
-        views = single_view_errors(result)
-        metrics["single_view"] = {
-            "n": len(views),
-            "median_rotation_error_deg": _median(v["rotation_error_deg"] for v in views),
-            "median_translation_error_m": _median(v["translation_error_m"] for v in views)}
-    return RunEvaluation(metrics, nocs)

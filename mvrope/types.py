@@ -339,6 +339,9 @@ class RunResult:
     ground_truth : per keyframe, the frame's ground-truth instances (empty tuples when unknown)
     T_world_cam_gt : (K, 4, 4) ground-truth keyframe poses, or None
     timings_s : wall time per stage (s); config : the resolved run configuration (with the seed)
+    slam : without oracle poses, the SLAM's report: frames fed and keyframes, frames not integrated,
+    loop edges, its own step timings (s) and, with the IMU, the Cramer-Rao bound of the scale
+    (``scale_sigma_rel``, 1 sigma relative); None with oracle poses
     """
 
     sequence_name: str
@@ -351,3 +354,4 @@ class RunResult:
     T_world_cam_gt: np.ndarray | None
     timings_s: dict
     config: dict
+    slam: dict | None = None

@@ -17,10 +17,24 @@ def test_every_preset_generates_a_sequence(tmp_path, capsys, preset):
     assert len(json.loads((out / "objects.json").read_text())) >= 1
 
 
-def test_demo_generates_runs_and_scores_a_small_scene(tmp_path, capsys):
-    assert mvrope_main(["demo", "--out", str(tmp_path), "--frames", "6", "--no-progress"]) == 0
+DEMO_ATE_M = 0.005
+"""The depth-scale SLAM reaches ~0.2 mm ATE on this preset (issue 6); 5 mm fails a broken SLAM or
+a run scored in the wrong frame, not a noisy one."""
+
+
+def test_demo_runs_the_whole_pipeline_without_oracles_and_prints_the_paper_table(tmp_path, capsys):
+    assert mvrope_main(["demo", "--out", str(tmp_path), "--frames", "12", "--scale", "depth", "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "ground truth check" in printed and "NOCS mAP" in printed
-    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert metrics["nocs_map"]["mean_present_classes"]["5deg2cm"] == 100.0  # oracle poses, NOCS, ideal depth
-    assert (tmp_path / "run" / "report.png").stat().st_size > 0
+    table = printed[printed.index("IoU25"):].splitlines()
+    assert [line.split(",")[0] for line in table[1:3]] == ["fused", "single view"]
+    run = tmp_path / "run-depth"
+    for name in ("trajectory.txt", "objects.json", "metrics.json", "report.png"):
+        assert (run / name).stat().st_size > 0
+    metrics = json.loads((run / "metrics.json").read_text())
+    config = metrics["config"]
+    assert not (config["oracle_poses"] or config["oracle_nocs"] or config["oracle_depth"]) and config["masks"] == "gt"
+    assert metrics["timings_s"]["slam"] > 0 and metrics["timings_s"]["nocs"] > 0
+    assert metrics["trajectory"]["ate_rmse_m"] < DEMO_ATE_M
+    assert set(metrics["nocs_map"]["mean_present_classes"]) == set(metrics["nocs_map_single_view"]["mean_present_classes"])
+    assert len(list((run / "results").glob("*.pkl"))) == metrics["n_keyframes"]

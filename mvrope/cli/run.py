@@ -62,39 +62,16 @@ def build_config(args):
 
 
 def run(args) -> int:
-    config = build_config(args)
-    print(run_and_report(args.sequence, args.out, config, overwrite=args.overwrite, no_progress=args.no_progress))
+    print(run_and_report(args.sequence, args.out, build_config(args), overwrite=args.overwrite,
+                         no_progress=args.no_progress))
     return 0
 
 
 def run_and_report(sequence_path, out_dir, config, overwrite: bool = False, no_progress: bool = False) -> str:
-    """Run the pipeline on a recording, write OUT/ and return a one-line summary."""
+    """Run the pipeline on a recording with a progress bar, write OUT/ and return its summary line."""
     from mvrope.cli.generate import progress_bar
-    from mvrope.io.readers import read_sequence
-    from mvrope.io.run_output import check_output_folder, report_png, write_run
-    from mvrope.pipeline import check_stages_available, evaluate_run, keyframe_frame_indices
-    from mvrope.pipeline import run as run_pipeline
-    from mvrope.pipeline import run_nocs_results
+    from mvrope.run_folder import run_sequence_folder
 
-    check_stages_available(config)
-    check_output_folder(out_dir, overwrite)
-    sequence = read_sequence(sequence_path)
-    n_keyframes = (len(keyframe_frame_indices(len(sequence), config.keyframe_every)) if config.oracle_poses
-                   else len(sequence))  # the SLAM reports progress per frame
-    bar = progress_bar(n_keyframes, "run", no_progress)
-    result = run_pipeline(sequence, config, progress=bar)
-    results = run_nocs_results(result)
-    evaluation = evaluate_run(result, results)
-    png = report_png(result, evaluation.metrics, evaluation.nocs)
-    out = write_run(out_dir, result, results, evaluation.metrics, png, overwrite=overwrite)
-    m = evaluation.metrics
-    line = f"{out}: {len(result.frame_indices)} keyframes, {len(result.objects)} objects"
-    if m.get("nocs_map", {}).get("mean_present_classes"):
-        mean = m["nocs_map"]["mean_present_classes"]
-        line += (f"; NOCS mAP over the {len(m['nocs_map']['present_classes'])} classes present: "
-                 f"iou50 {mean['iou50']:.1f}, 5deg2cm {mean['5deg2cm']:.1f}, 10deg5cm {mean['10deg5cm']:.1f}")
-    if m.get("objects_summary", {}).get("median_rotation_error_deg") is not None:
-        s = m["objects_summary"]
-        line += (f"; objects {s['n_matched']}/{s['n_gt']} matched, median error "
-                 f"{s['median_rotation_error_deg']:.2f} deg / {100 * s['median_translation_error_m']:.2f} cm")
-    return line
+    outcome = run_sequence_folder(sequence_path, out_dir, config, overwrite=overwrite,
+                                  progress=lambda n: progress_bar(n, "run", no_progress))
+    return outcome.summary_line()

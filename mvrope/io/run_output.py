@@ -13,7 +13,6 @@ a failed run leaves nothing at OUT.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 from pathlib import Path
@@ -88,67 +87,3 @@ def write_run(out_dir: str | Path, result: RunResult, results: Sequence[NocsResu
     except BaseException:
         folder.abort()
         raise
-
-
-def report_png(result: RunResult, metrics: dict, nocs_evaluation=None, dpi: int = 100) -> bytes:
-    """The run at a glance: trajectory and objects from above, per-object errors, AP curves."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5), constrained_layout=True)
-    try:
-        ax = axes[0, 0]
-        if result.T_world_cam_gt is not None:
-            ax.plot(result.T_world_cam_gt[:, 0, 3], result.T_world_cam_gt[:, 1, 3], "k--", label="camera (gt)")
-        ax.plot(result.T_world_cam[:, 0, 3], result.T_world_cam[:, 1, 3], "b-", label="camera (est)")
-        for obj in result.objects:
-            c = obj.T_world_obj[:3, 3]
-            ax.plot(c[0], c[1], "o", color=f"C{obj.class_id}")
-            ax.annotate(f"{obj.object_id} {obj.category}", c[:2], fontsize=7)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_title("trajectory and objects (top view)")
-        ax.legend(fontsize=7)
-
-        rows = [r for r in metrics.get("objects", []) if r.get("rotation_error_deg") is not None]
-        labels = [f"{r['object_id']} {r['category']}" for r in rows]
-        x = np.arange(len(rows))
-        for ax, key, scale, unit in ((axes[0, 1], "rotation_error_deg", 1.0, "deg"),
-                                     (axes[0, 2], "translation_error_m", 100.0, "cm")):
-            ax.bar(x, [scale * r[key] for r in rows], color=[f"C{CATEGORIES.index(r['category']) + 1}" for r in rows])
-            ax.set_xticks(x, labels, rotation=45, ha="right", fontsize=7)
-            ax.set_ylabel(f"{key.split('_')[0]} error ({unit})")
-            ax.set_title(f"fused object {key.split('_')[0]} error")
-            ax.grid(alpha=0.3, axis="y")
-        if nocs_evaluation is not None:
-            panels = ((nocs_evaluation.iou_thresholds * 100, nocs_evaluation.iou_ap, "3D IoU (%)"),
-                      (nocs_evaluation.rotation_thresholds_deg, nocs_evaluation.rotation_ap, "rotation error (deg)"),
-                      (nocs_evaluation.translation_thresholds_cm, nocs_evaluation.translation_ap,
-                       "translation error (cm)"))
-            for ax, (xs, ap, label) in zip(axes[1], panels):
-                for c, name in enumerate(CATEGORIES):
-                    if nocs_evaluation.n_gt[c]:
-                        ax.plot(xs, 100 * ap[c], label=name, color=f"C{c + 1}")
-                ax.plot(xs, 100 * np.mean(ap, axis=0), "k-", linewidth=2, label="mean (6 classes, official)")
-                present = np.flatnonzero(nocs_evaluation.n_gt)
-                if 0 < present.size < len(CATEGORIES):
-                    ax.plot(xs, 100 * np.mean(ap[present], axis=0), "--", color="0.4", linewidth=2,
-                            label=f"mean ({present.size} classes present)")
-                ax.set_xlabel(label)
-                ax.set_ylabel("AP (%)")
-                ax.set_ylim(0, 102)
-                ax.grid(alpha=0.3)
-            axes[1, 2].legend(fontsize=7, loc="lower right")
-        else:
-            for ax in axes[1]:
-                ax.set_axis_off()
-        fig.suptitle(f"{Path(result.sequence_name).name}: {len(result.frame_indices)} keyframes, "
-                     f"{len(result.objects)} objects")
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=dpi)
-    finally:
-        plt.close(fig)
-    return buf.getvalue()
