@@ -2,7 +2,9 @@
 
 NOCS mAP of the per-keyframe results of the fused objects and, for comparison, of the same
 keyframes' single-view registrations (:func:`single_view_nocs_results`); per-object errors of the
-fused objects after the trajectory alignment the ATE uses; the trajectory error; the timings.
+fused objects in the ground truth's world frame (``T_align``: the rigid alignment of the
+keyframe poses, orientations included, :func:`rigid_pose_alignment`; the ATE itself aligns
+positions as evo does); the trajectory error; the timings.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from scipy.optimize import linear_sum_assignment
 from mvrope.eval.iou3d import nocs_iou
 from mvrope.eval.nocs_eval import NocsEvaluation, evaluate_nocs
 from mvrope.eval.nocs_pose_errors import rotation_translation_errors
-from mvrope.eval.trajectory_metrics import align_poses, trajectory_metrics
+from mvrope.eval.trajectory_metrics import rigid_pose_alignment, trajectory_metrics
 from mvrope.io.nocs_results import NocsResult
 from mvrope.types import CATEGORIES, SYMMETRIC_CATEGORIES, FrameInstance, RunResult
 
@@ -134,8 +136,8 @@ def nocs_map_summary(evaluation: NocsEvaluation) -> dict:
 class RunEvaluation:
     """metrics : the metrics.json dict; nocs : the NOCS mAP evaluation of the fused objects and
     nocs_single_view : of the single-view registrations (None without ground truth); T_align :
-    (4, 4) maps the run's world frame onto the ground truth's (the ATE's alignment; identity with
-    ground-truth poses or without ground truth)."""
+    (4, 4) maps the run's world frame onto the ground truth's (the keyframe poses' rigid
+    alignment; identity with ground-truth poses or without ground truth)."""
 
     metrics: dict
     nocs: NocsEvaluation | None
@@ -161,16 +163,15 @@ def evaluate_run(result: RunResult, results: list[NocsResult]) -> RunEvaluation:
         metrics["nocs_map"] = nocs_map_summary(nocs)
         nocs_single = evaluate_nocs(single_view_nocs_results(result))
         metrics["nocs_map_single_view"] = nocs_map_summary(nocs_single)
-    T_align = np.eye(4)  # the estimate's world onto the ground truth's, as the ATE aligns them
+    T_align = np.eye(4)  # the estimate's world onto the ground truth's (identity for oracle poses)
     if result.T_world_cam_gt is not None and len(result.frame_indices) >= 2:
         align = "none" if result.config.get("oracle_poses") else "se3"
         try:
             metrics["trajectory"] = trajectory_metrics(result.T_world_cam_gt, result.T_world_cam, align).to_dict()
-            if align != "none":
-                aligned, _ = align_poses(result.T_world_cam, result.T_world_cam_gt, align)
-                T_align = aligned[0] @ np.linalg.inv(result.T_world_cam[0])
         except ValueError as exc:
             logger.warning("no trajectory metrics: %s", exc)
+        if align != "none":
+            T_align = rigid_pose_alignment(result.T_world_cam, result.T_world_cam_gt)
     gt_objects = ground_truth_objects(result)
     per_object = []
     matched = dict((a, b) for a, b in match_objects(result, gt_objects, T_align))

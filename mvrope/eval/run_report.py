@@ -1,7 +1,7 @@
 """report.png of a pipeline run: what a person looks at first.
 
 Top row: the camera path and the fused objects from above, both in the ground truth's world frame
-(the estimate moved by the ATE's alignment, ``RunEvaluation.T_align``), and the fused objects'
+(the estimate moved by the rigid alignment of its keyframe poses, ``RunEvaluation.T_align``), and the fused objects'
 rotation and translation errors. Middle row: NOCS AP curves over 3D IoU, rotation and translation
 (fused objects, solid; single-view registrations, dotted). Bottom row: a contact sheet of
 keyframes with the fused boxes drawn in colour and the ground-truth boxes in white.

@@ -117,6 +117,26 @@ def _rmse(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
 
+def rigid_pose_alignment(T_world_est: np.ndarray, T_world_ref: np.ndarray) -> np.ndarray:
+    """(4, 4) rigid T_ref_est that best maps estimated poses (N, 4, 4) onto the reference ones,
+    orientations included: the chordal mean rotation of R_ref_k R_est_k^T, then the mean
+    translation. Unlike the ATE's Umeyama on positions alone it is well conditioned on short or
+    straight paths (one pose fixes it), so objects far from the path are compared in the right
+    frame. Raises ValueError without poses."""
+    T_est = np.asarray(T_world_est, dtype=np.float64)
+    T_ref = np.asarray(T_world_ref, dtype=np.float64)
+    if T_est.ndim != 3 or T_est.shape[0] == 0 or T_est.shape != T_ref.shape:
+        raise ValueError(f"need matching non-empty pose stacks, got {T_est.shape} and {T_ref.shape}")
+    M = np.einsum("nij,nkj->ik", T_ref[:, :3, :3], T_est[:, :3, :3])  # sum of R_ref R_est^T
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.mean(T_ref[:, :3, 3] - T_est[:, :3, 3] @ R.T, axis=0)
+    return T
+
+
 def trajectory_metrics(T_world_ref: np.ndarray, T_world_est: np.ndarray,
                        align: str = "se3") -> TrajectoryMetrics:
     """ATE and RPE of associated poses (N, 4, 4) each; see the module docstring.

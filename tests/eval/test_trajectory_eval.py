@@ -157,3 +157,22 @@ def test_association_matches_evo_on_jittered_and_unsorted_stamps():
         i_short, i_long = associate_timestamps(longer, short, 0.01)[::-1]
         ref_short, ref_long = matching_time_indices(short, longer, 0.01)
         assert i_short.tolist() == ref_short and i_long.tolist() == ref_long
+
+
+def test_rigid_pose_alignment_recovers_a_known_transform_even_from_one_pose():
+    from scipy.spatial.transform import Rotation
+
+    from mvrope.eval.trajectory_metrics import rigid_pose_alignment
+
+    rng = np.random.default_rng(7)
+    T_true = np.eye(4)
+    T_true[:3, :3] = Rotation.from_rotvec([0.3, -1.2, 0.7]).as_matrix()
+    T_true[:3, 3] = [1.0, -2.0, 0.5]
+    T_est = np.tile(np.eye(4), (5, 1, 1))
+    T_est[:, :3, :3] = Rotation.random(5, random_state=3).as_matrix()
+    T_est[:, :3, 3] = rng.normal(size=(5, 3))
+    T_ref = T_true @ T_est
+    assert np.allclose(rigid_pose_alignment(T_est, T_ref), T_true, atol=1e-12)
+    assert np.allclose(rigid_pose_alignment(T_est[:1], T_ref[:1]), T_true, atol=1e-12)  # positions alone cannot
+    with pytest.raises(ValueError):
+        rigid_pose_alignment(T_est[:0], T_ref[:0])
