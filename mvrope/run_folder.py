@@ -35,6 +35,9 @@ class FolderRun:
         if s.get("median_rotation_error_deg") is not None:
             line += (f"; objects {s['n_matched']}/{s['n_gt']} matched, median error "
                      f"{s['median_rotation_error_deg']:.2f} deg / {100 * s['median_translation_error_m']:.2f} cm")
+        bound = (m.get("slam") or {}).get("scale_sigma_rel")
+        if bound is not None:
+            line += f"; IMU scale bound (Cramer-Rao, 1 sigma) {100 * bound:.2f} %"
         lost = (m.get("slam") or {}).get("frames_not_integrated") or []
         if lost:
             line += f"; the SLAM could not integrate {len(lost)} of {m['slam']['n_frames']} frames"

@@ -23,6 +23,7 @@ VERB_MODULES = (
     "mvrope.cli.run",
     "mvrope.cli.dataset",
     "mvrope.cli.train",
+    "mvrope.cli.sweep",
 )
 
 
