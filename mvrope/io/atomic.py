@@ -11,6 +11,14 @@ from pathlib import Path
 from mvrope.errors import InputFileError
 
 
+def write_failure(folder: str | Path, exc: OSError, name: str | None = None) -> InputFileError:
+    """The one-line error for an OSError (ENOSPC, EACCES, EROFS ...) while writing ``folder``
+    (``name``: the file inside it, when known); the caller removes what was written."""
+    what = name or (Path(exc.filename).name if getattr(exc, "filename", None) else None)
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return InputFileError(folder, f"cannot write{f' {what}' if what else ''}: {reason}; nothing was written")
+
+
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     """Write ``data`` to a temporary file beside ``path``, then rename it into place."""
     path = Path(path)
@@ -35,7 +43,8 @@ class AtomicDirectory:
 
     If ``final`` exists and is not empty, it is an error unless ``overwrite``; then the old folder
     is replaced in one rename and removed afterwards. Leaving the ``with`` block by an exception
-    removes the temporary folder, so no partial output is ever left at ``final``.
+    removes the temporary folder, so no partial output is ever left at ``final``; an OSError
+    there (ENOSPC, EACCES ...) becomes the one-line InputFileError naming ``final``.
     """
 
     def __init__(self, final: str | Path, overwrite: bool = False):
@@ -44,18 +53,33 @@ class AtomicDirectory:
             raise InputFileError(self.final, "exists and is not a folder")
         if self.final.is_dir() and any(self.final.iterdir()) and not overwrite:
             raise InputFileError(self.final, "folder exists and is not empty (pass --overwrite to replace it)")
-        self.final.parent.mkdir(parents=True, exist_ok=True)
-        self.path = Path(tempfile.mkdtemp(dir=self.final.parent, prefix=f".{self.final.name}.", suffix=".partial"))
+        try:
+            self.final.parent.mkdir(parents=True, exist_ok=True)
+            self.path = Path(tempfile.mkdtemp(dir=self.final.parent, prefix=f".{self.final.name}.", suffix=".partial"))
+        except OSError as exc:
+            raise write_failure(self.final, exc) from None
         self._committed = False
 
     def commit(self) -> Path:
-        if self.final.exists():
-            trash = Path(tempfile.mkdtemp(dir=self.final.parent, prefix=f".{self.final.name}.", suffix=".old"))
-            os.replace(self.final, trash / "old")
-            os.replace(self.path, self.final)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(self.path, self.final)
+        """Rename the finished folder into place; an OSError removes it and is the one-line error."""
+        trash = None
+        try:
+            if self.final.exists():
+                trash = Path(tempfile.mkdtemp(dir=self.final.parent, prefix=f".{self.final.name}.", suffix=".old"))
+                os.replace(self.final, trash / "old")
+                try:
+                    os.replace(self.path, self.final)
+                except OSError:
+                    os.replace(trash / "old", self.final)  # put the old folder back
+                    raise
+                shutil.rmtree(trash, ignore_errors=True)
+            else:
+                os.replace(self.path, self.final)
+        except OSError as exc:
+            if trash is not None and not (trash / "old").exists():  # else the old folder is still in it
+                shutil.rmtree(trash, ignore_errors=True)
+            self.abort()
+            raise write_failure(self.final, exc) from None
         self._committed = True
         return self.final
 
@@ -69,3 +93,5 @@ class AtomicDirectory:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is not None:
             self.abort()
+            if isinstance(exc, OSError):  # a write inside the block failed (disk full, permissions)
+                raise write_failure(self.final, exc) from None

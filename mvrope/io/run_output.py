@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from mvrope.errors import InputFileError
-from mvrope.io.atomic import AtomicDirectory
+from mvrope.io.atomic import AtomicDirectory, write_failure
 from mvrope.io.nocs_results import NocsResult, save_results
 from mvrope.io.sequence_folder import frame_stem
 from mvrope.io.tum import TumTrajectory, write_tum
@@ -83,7 +83,10 @@ def write_run(out_dir: str | Path, result: RunResult, results: Sequence[NocsResu
             (root / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
         if report_png is not None:
             (root / "report.png").write_bytes(report_png)
-        return folder.commit()
+    except OSError as exc:  # disk full, no permission: nothing left at OUT, the one-line error
+        folder.abort()
+        raise write_failure(folder.final, exc) from None
     except BaseException:
         folder.abort()
         raise
+    return folder.commit()

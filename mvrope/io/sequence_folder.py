@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from mvrope.errors import InputFileError
-from mvrope.io.atomic import AtomicDirectory
+from mvrope.io.atomic import AtomicDirectory, write_failure
 from mvrope.io.nocs_coord import coord_png_to_nocs
 from mvrope.io.nocs_results import read_pickle_dict
 from mvrope.io.tum import TumTrajectory, read_tum, write_tum
@@ -90,7 +90,10 @@ class SequenceWriter:
         return self._dir.final
 
     def _write(self, name: str, data: bytes) -> None:
-        (self._dir.path / name).write_bytes(data)
+        try:
+            (self._dir.path / name).write_bytes(data)
+        except OSError as exc:  # ENOSPC, EACCES, EROFS ...: the one-line error, the folder removed on exit
+            raise write_failure(self.out_dir, exc, name) from None
 
     def _submit(self, name: str, make_bytes) -> None:
         self._pending.append(self._pool.submit(lambda: self._write(name, make_bytes())))
@@ -118,7 +121,10 @@ class SequenceWriter:
         """Write the sequence-level files and commit the folder. Returns its final path."""
         self._drain(keep=0)
         self._write("sequence.json", (json.dumps(sequence_json, indent=2) + "\n").encode())
-        write_tum(self._dir.path / "groundtruth.txt", TumTrajectory.from_poses(timestamps_s, T_world_cam))
+        try:
+            write_tum(self._dir.path / "groundtruth.txt", TumTrajectory.from_poses(timestamps_s, T_world_cam))
+        except OSError as exc:
+            raise write_failure(self.out_dir, exc, "groundtruth.txt") from None
         self._write("objects.json", (json.dumps(objects, indent=2) + "\n").encode())
         for name, data in (extra_files or {}).items():
             self._write(name, data)
@@ -134,6 +140,8 @@ class SequenceWriter:
                 f.cancel()
             self._pool.shutdown(wait=True)
             self._dir.abort()
+            if isinstance(exc, OSError):
+                raise write_failure(self.out_dir, exc) from None
         elif not self._dir._committed:
             self._pool.shutdown(wait=True)
             self._dir.abort()
@@ -157,11 +165,12 @@ def read_color_png(path: Path) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def read_depth_png_m(path: Path) -> np.ndarray:
+def read_depth_png_m(path: Path, depth_scale: float = DEPTH_SCALE) -> np.ndarray:
+    """(H, W) float32 metres of a uint16 depth PNG holding ``depth_scale`` units per metre."""
     image = _read_png(path, cv2.IMREAD_UNCHANGED)
     if image.dtype != np.uint16 or image.ndim != 2:
         raise InputFileError(path, f"depth must be a single-channel uint16 PNG, got {image.dtype} {image.shape}")
-    return (image.astype(np.float32) / DEPTH_SCALE)
+    return image.astype(np.float32) / np.float32(depth_scale)
 
 
 def read_mask_png(path: Path) -> np.ndarray:
@@ -174,24 +183,90 @@ def read_mask_png(path: Path) -> np.ndarray:
 def read_meta(path: Path) -> list[tuple[int, int, str]]:
     if not path.is_file():
         raise InputFileError(path, "file not found")
+    text = _read_utf8(path)
     rows = []
-    for n, line in enumerate(path.read_text().splitlines(), start=1):
+    for n, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
         parts = line.split()
         try:
-            rows.append((int(parts[0]), int(parts[1]), parts[2] if len(parts) > 2 else ""))
+            row = (int(parts[0]), int(parts[1]), parts[2] if len(parts) > 2 else "")
         except (ValueError, IndexError):
             raise InputFileError(path, f"line {n}: expected '<inst_id> <class_id> <model_name>', got {line!r}") from None
+        if not 0 <= row[0] < BACKGROUND_ID:
+            raise InputFileError(path, f"line {n}: instance id {row[0]} is not in 0..{BACKGROUND_ID - 1}")
+        rows.append(row)
     return rows
 
 
+def _read_utf8(path: Path) -> str:
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputFileError(path, f"not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from None
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(_read_utf8(path))
+    except json.JSONDecodeError as exc:
+        raise InputFileError(path, f"not valid JSON: {exc}") from None
+    except RecursionError:
+        raise InputFileError(path, "not valid JSON: nested too deeply") from None
+
+
+_GT_SHAPES = {"gt_class_ids": (), "gt_RTs": (4, 4), "gt_scales": (3,), "gt_handle_visibility": (), "inst_ids": ()}
+"""Per-instance shape of each array of a frame's ground-truth pickle (inst_ids optional)."""
+
+
 def read_gt_pickle(path: Path) -> dict:
+    """A frame's ground-truth pickle: gt_class_ids (G,), gt_RTs (G, 4, 4), gt_scales (G, 3),
+    gt_handle_visibility (G,) and optionally inst_ids (G,), finite numbers; else InputFileError."""
     gt = read_pickle_dict(path)
-    for key in ("gt_class_ids", "gt_RTs", "gt_scales", "gt_handle_visibility"):
+    n = None
+    for key, shape in _GT_SHAPES.items():
         if key not in gt:
+            if key == "inst_ids":
+                continue
             raise InputFileError(path, f"missing key {key!r}")
+        try:
+            arr = np.asarray(gt[key])
+            ok = arr.dtype == bool or np.issubdtype(arr.dtype, np.number)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise InputFileError(path, f"{key}: not a numeric array")
+        if arr.size == 0 and key != "gt_class_ids" and n == 0:
+            arr = np.zeros((0, *shape), dtype=arr.dtype)
+        if arr.ndim != 1 + len(shape) or arr.shape[1:] != shape or (n is not None and arr.shape[0] != n):
+            want = ("G" if n is None else str(n),) + tuple(str(d) for d in shape)
+            raise InputFileError(path, f"{key}: expected shape ({', '.join(want)}{',' if not shape else ''}), "
+                                       f"got {arr.shape}")
+        if np.issubdtype(arr.dtype, np.complexfloating) or not np.all(np.isfinite(arr.astype(np.float64))):
+            raise InputFileError(path, f"{key}: values must be finite real numbers")
+        n = arr.shape[0]
+        gt[key] = arr
     return gt
+
+
+def _finite_array(meta_path: Path, key: str, value, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """``value`` (a sequence.json entry) as a float64 array of finite numbers (of ``shape`` if given)."""
+    what = "a list of numbers" if shape is None else f"a {'x'.join(map(str, shape))} list of numbers"
+    if isinstance(value, (str, bytes, dict)) or value is None:
+        raise InputFileError(meta_path, f"{key}: expected {what}, got {type(value).__name__}")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise InputFileError(meta_path, f"{key}: expected {what} (ragged or not numbers)") from None
+    if shape is None and arr.ndim != 1:
+        raise InputFileError(meta_path, f"{key}: expected {what}, got shape {arr.shape}")
+    if shape is not None and arr.shape != shape:
+        raise InputFileError(meta_path, f"{key}: expected {what}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputFileError(meta_path, f"{key}: values must be finite")
+    return arr
 
 
 class SequenceFolder:
@@ -206,35 +281,45 @@ class SequenceFolder:
         meta_path = self.path / "sequence.json"
         if not meta_path.is_file():
             raise InputFileError(self.path, "not a sequence folder (no sequence.json)")
-        try:
-            self.meta = json.loads(meta_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputFileError(meta_path, f"not valid JSON: {exc}") from None
+        self.meta = _read_json(meta_path)
+        if not isinstance(self.meta, dict):
+            raise InputFileError(meta_path, f"expected a JSON object, got {type(self.meta).__name__}")
         for key in ("intrinsics", "timestamps", "depth_scale"):
             if key not in self.meta:
                 raise InputFileError(meta_path, f"missing key {key!r}")
         try:
             self.intrinsics = Intrinsics.from_dict(self.meta["intrinsics"])
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise InputFileError(meta_path, f"bad intrinsics: {exc}") from None
-        self.timestamps_s = np.asarray(self.meta["timestamps"], dtype=np.float64)
+        self.timestamps_s = _finite_array(meta_path, "timestamps", self.meta["timestamps"])
+        if self.timestamps_s.size == 0:
+            raise InputFileError(meta_path, "timestamps: no frames")
+        scale = self.meta["depth_scale"]
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale < float("inf"):
+            raise InputFileError(meta_path, f"depth_scale: expected a positive number (PNG units per metre), "
+                                            f"got {scale!r}")
+        self.depth_scale = float(scale)
+        """Depth PNG units per metre (sequence.json's depth_scale; the project writes 1000)."""
+        self.extrinsics = {key: _finite_array(meta_path, key, self.meta[key], (4, 4))
+                           for key in ("T_cam_imu", "T_left_right") if key in self.meta}
         gt_path = self.path / "groundtruth.txt"
         self.T_world_cam = read_tum(gt_path).T_world_body if gt_path.is_file() else None
         if self.T_world_cam is not None and len(self.T_world_cam) != len(self.timestamps_s):
             raise InputFileError(gt_path, f"{len(self.T_world_cam)} poses for {len(self.timestamps_s)} frames")
         objects_path = self.path / "objects.json"
-        self.objects = json.loads(objects_path.read_text()) if objects_path.is_file() else []
+        self.objects = _read_json(objects_path) if objects_path.is_file() else []
+        if not isinstance(self.objects, list) or not all(isinstance(o, dict) for o in self.objects):
+            raise InputFileError(objects_path, "expected a JSON list of objects (one per instance)")
 
     def __len__(self) -> int:
         return len(self.timestamps_s)
 
     def to_sequence(self) -> Sequence:
         """The folder as the readers' common in-memory :class:`mvrope.types.Sequence`."""
-        def matrix(key):
-            return np.asarray(self.meta[key], dtype=np.float64) if key in self.meta else None
         return Sequence(name=str(self.path), intrinsics=self.intrinsics, timestamps_s=self.timestamps_s,
-                        load_frame=self.frame, T_world_cam=self.T_world_cam, T_cam_imu=matrix("T_cam_imu"),
-                        T_left_right=matrix("T_left_right"), meta=self.meta)
+                        load_frame=self.frame, T_world_cam=self.T_world_cam,
+                        T_cam_imu=self.extrinsics.get("T_cam_imu"), T_left_right=self.extrinsics.get("T_left_right"),
+                        meta=self.meta)
 
     def frame(self, index: int, parts: frozenset[str] | None = None) -> Frame:
         """Frame ``index``; parts : the optional fields to read (mvrope.types.FRAME_PARTS), None = all."""
@@ -248,8 +333,9 @@ class SequenceFolder:
             raise InputFileError(f"{stem}_color.png", f"size {color.shape[1]}x{color.shape[0]} does not match "
                                                       f"the intrinsics' {I.width}x{I.height}")
         optional = {}
-        for key, suffix, reader in (("depth_m", "depth", read_depth_png_m),
-                                    ("depth_gt_m", "depth_gt", read_depth_png_m),
+        def depth(path):
+            return read_depth_png_m(path, self.depth_scale)
+        for key, suffix, reader in (("depth_m", "depth", depth), ("depth_gt_m", "depth_gt", depth),
                                     ("mask", "mask", read_mask_png), ("right_rgb", "right", read_color_png)):
             path = Path(f"{stem}_{suffix}.png")
             if (key in want or (key == "mask" and "nocs" in want)) and path.is_file():
@@ -260,6 +346,9 @@ class SequenceFolder:
         coord_path = Path(f"{stem}_coord.png")
         if "nocs" in want and coord_path.is_file() and "mask" in optional:
             coord = read_color_png(coord_path)
+            if coord.shape[:2] != color.shape[:2]:
+                raise InputFileError(coord_path, f"size {coord.shape[1]}x{coord.shape[0]} does not match "
+                                                 f"the colour image")
             optional["nocs"] = coord_png_to_nocs(coord, optional["mask"] != BACKGROUND_ID).astype(np.float32)
         if "mask" not in want:
             optional.pop("mask", None)

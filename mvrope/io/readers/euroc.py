@@ -45,6 +45,7 @@ from mvrope.geometry.transforms import invert_transform
 from mvrope.io.imu_csv import read_imu_csv
 from mvrope.io.readers._images import check_size, read_image, to_rgb8
 from mvrope.io.readers._timing import interpolate_poses
+from mvrope.io.tum import file_quaternion_problem, normalize_quaternions
 from mvrope.types import Frame, Intrinsics, Sequence
 
 log = logging.getLogger(__name__)
@@ -53,6 +54,9 @@ GT_MAX_GAP_S = 0.1
 """Largest gap between ground-truth samples to interpolate across (s); the estimate runs at 200 Hz."""
 GT_MAX_DIFF_S = 0.02
 """Outside an interpolable gap, the nearest ground-truth sample within this (s) is used."""
+MAX_IMAGE_SIDE = 16384
+"""Largest image side (px) a sensor.yaml may give; larger ones are typos (undistortion maps of that
+size would not fit in memory)."""
 RIGID_TOLERANCE = 1e-4
 """How far T_BS's rotation may be from orthonormal; the release prints 12 significant digits."""
 
@@ -122,6 +126,8 @@ def read_camera_yaml(path: Path) -> dict:
         raise InputFileError(path, f"distortion_model {dist_model!r} is not supported (radial-tangential only)")
     fu, fv, cu, cv = _numbers(cfg, "intrinsics", 4, path)
     width, height = (int(v) for v in _numbers(cfg, "resolution", 2, path))
+    if not (1 <= width <= MAX_IMAGE_SIDE and 1 <= height <= MAX_IMAGE_SIDE):
+        raise InputFileError(path, f"resolution: {width}x{height} is not an image size (1..{MAX_IMAGE_SIDE} px a side)")
     coefficients = cfg.get("distortion_coefficients", [0.0, 0.0, 0.0, 0.0])
     if not isinstance(coefficients, list) or len(coefficients) not in (4, 5):
         raise InputFileError(path, f"distortion_coefficients: expected 4 numbers (k1 k2 p1 p2), got {coefficients!r}")
@@ -183,8 +189,11 @@ def read_groundtruth_csv(path: Path) -> dict:
             values = [float(v) for v in fields[1:]]
         except ValueError:
             raise InputFileError(path, f"line {n}: not a number in {line!r}") from None
-        if not np.all(np.isfinite(values)) or np.linalg.norm(values[3:7]) < 1e-9:
-            raise InputFileError(path, f"line {n}: non-finite value or zero quaternion")
+        if not np.all(np.isfinite(values)):
+            raise InputFileError(path, f"line {n}: non-finite value")
+        problem = file_quaternion_problem(values[3:7])
+        if problem:
+            raise InputFileError(path, f"line {n}: {problem}")
         rows.append(values + [np.nan] * (16 - len(values)))
     if not rows:
         raise InputFileError(path, "no ground-truth states")
@@ -192,7 +201,7 @@ def read_groundtruth_csv(path: Path) -> dict:
     if np.any(np.diff(t_ns) <= 0):
         raise InputFileError(path, "timestamps must increase")
     data = np.asarray(rows)
-    q_wxyz = data[:, 3:7] / np.linalg.norm(data[:, 3:7], axis=1, keepdims=True)
+    q_wxyz = normalize_quaternions(data[:, 3:7])[0]
     return {"timestamps_ns": t_ns, "timestamps_s": t_ns * 1e-9, "p_m": data[:, 0:3],
             "q_xyzw": q_wxyz[:, [1, 2, 3, 0]], "v_m_s": data[:, 7:10],
             "bias_gyro_rad_s": data[:, 10:13], "bias_accel_m_s2": data[:, 13:16]}
@@ -244,6 +253,10 @@ class EurocSequence:
                 self.right_paths[a] = mav / "cam1" / "data" / names1[b]
             self.T_left_right = invert_transform(cam0["T_BS"]) @ cam1["T_BS"]
             J = cam1["intrinsics"]
+            if (J.width, J.height) != (self.intrinsics.width, self.intrinsics.height):
+                raise InputFileError(mav / "cam1" / "sensor.yaml", f"resolution {J.width}x{J.height} differs from "
+                                     f"cam0's {self.intrinsics.width}x{self.intrinsics.height} (a stereo pair "
+                                     "needs one image size)")
             self._right_intrinsics = J
             if undistort:
                 self._right_maps = _undistort_maps(J.K, cam1["distortion"], J.width, J.height)
