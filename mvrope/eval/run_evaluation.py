@@ -104,20 +104,13 @@ def single_view_errors(result: RunResult) -> list[dict]:
 def single_view_nocs_results(result: RunResult) -> list[NocsResult]:
     """Per keyframe of a run: its single-view registrations (before fusion) as predictions, against
     the same ground truth as the fused results (:func:`mvrope.pipeline.run_nocs_results`)."""
+    from mvrope.objects.fusion import keyframe_nocs_result
+
     out = []
     for k, gts in enumerate(result.ground_truth):
-        gts = [g for g in gts if g.T_cam_obj_sim3 is not None and g.nocs_extents is not None]
         obs = [o for o in result.observations if o.keyframe == k and o.has_pose]
-        RTs = np.array([o.T_cam_obj_sim3 for o in obs], dtype=np.float64).reshape(-1, 4, 4)
-        RTs[:, 3] = [0.0, 0.0, 0.0, 1.0]  # exact, as the official evaluation asserts
-        out.append(NocsResult(
-            gt_class_ids=np.array([g.class_id for g in gts], dtype=np.int64),
-            gt_RTs=np.array([g.T_cam_obj_sim3 for g in gts], dtype=np.float64).reshape(-1, 4, 4),
-            gt_scales=np.array([g.nocs_extents for g in gts], dtype=np.float64).reshape(-1, 3),
-            gt_handle_visibility=np.array([g.handle_visible for g in gts], dtype=bool),
-            pred_class_ids=np.array([o.class_id for o in obs], dtype=np.int64), pred_RTs=RTs,
-            pred_scales=np.array([o.nocs_extents for o in obs], dtype=np.float64).reshape(-1, 3),
-            pred_scores=np.array([o.score for o in obs], dtype=np.float64)))
+        out.append(keyframe_nocs_result(gts, [o.class_id for o in obs], [o.T_cam_obj_sim3 for o in obs],
+                                        [o.nocs_extents for o in obs], [o.score for o in obs]))
     return out
 
 

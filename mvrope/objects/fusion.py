@@ -226,6 +226,23 @@ class ObjectFusion:
                             dict(self.timings_s))
 
 
+def keyframe_nocs_result(ground_truth: Sequence[FrameInstance], class_ids, T_cam_obj_sim3, nocs_extents,
+                         scores) -> NocsResult:
+    """One keyframe's official-format NOCS result: predictions (class ids, (N, 4, 4) Sim(3) poses in
+    the camera frame, (N, 3) NOCS extents, scores) against the frame's instances that carry a pose."""
+    gts = [g for g in ground_truth if g.T_cam_obj_sim3 is not None and g.nocs_extents is not None]
+    pred_RTs = np.array(T_cam_obj_sim3, dtype=np.float64).reshape(-1, 4, 4)
+    pred_RTs[:, 3] = [0.0, 0.0, 0.0, 1.0]  # exact, as the official evaluation asserts
+    return NocsResult(
+        gt_class_ids=np.array([g.class_id for g in gts], dtype=np.int64),
+        gt_RTs=np.array([g.T_cam_obj_sim3 for g in gts], dtype=np.float64).reshape(-1, 4, 4),
+        gt_scales=np.array([g.nocs_extents for g in gts], dtype=np.float64).reshape(-1, 3),
+        gt_handle_visibility=np.array([g.handle_visible for g in gts], dtype=bool),
+        pred_class_ids=np.array(class_ids, dtype=np.int64), pred_RTs=pred_RTs,
+        pred_scales=np.array(nocs_extents, dtype=np.float64).reshape(-1, 3),
+        pred_scores=np.array(scores, dtype=np.float64))
+
+
 def nocs_results(T_world_cam: np.ndarray, keyframes: Sequence[int], objects: Sequence[ObjectEstimate],
                  observations: Sequence[ObjectObservation],
                  ground_truth: Sequence[Sequence[FrameInstance]]) -> list[NocsResult]:
@@ -240,16 +257,7 @@ def nocs_results(T_world_cam: np.ndarray, keyframes: Sequence[int], objects: Seq
         T_cam_world = invert_transform(T_world_cam[position])
         seen = sorted({o.track_id for o in observations if o.keyframe == k and o.track_id in by_id})
         preds = [by_id[t] for t in seen]
-        gts = [g for g in ground_truth[position] if g.T_cam_obj_sim3 is not None and g.nocs_extents is not None]
-        pred_RTs = np.array([T_cam_world @ p.T_world_obj_sim3 for p in preds]).reshape(-1, 4, 4)
-        pred_RTs[:, 3] = [0.0, 0.0, 0.0, 1.0]  # exact, as the official evaluation asserts
-        out.append(NocsResult(
-            gt_class_ids=np.array([g.class_id for g in gts], dtype=np.int64),
-            gt_RTs=np.array([g.T_cam_obj_sim3 for g in gts], dtype=np.float64).reshape(-1, 4, 4),
-            gt_scales=np.array([g.nocs_extents for g in gts], dtype=np.float64).reshape(-1, 3),
-            gt_handle_visibility=np.array([g.handle_visible for g in gts], dtype=bool),
-            pred_class_ids=np.array([p.class_id for p in preds], dtype=np.int64),
-            pred_RTs=pred_RTs,
-            pred_scales=np.array([p.nocs_extents for p in preds], dtype=np.float64).reshape(-1, 3),
-            pred_scores=np.array([p.score for p in preds], dtype=np.float64)))
+        out.append(keyframe_nocs_result(ground_truth[position], [p.class_id for p in preds],
+                                        [T_cam_world @ p.T_world_obj_sim3 for p in preds],
+                                        [p.nocs_extents for p in preds], [p.score for p in preds]))
     return out
