@@ -146,6 +146,9 @@ def _camera_from_table(table: dict, source: str) -> CameraConfig:
 
 def scene_config_from_dict(data: dict, source: str = "<dict>", base_dir: str = ".") -> SceneConfig:
     """Validate a parsed TOML document (or the ``scene`` of a sequence.json) into a SceneConfig."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a table of scene settings, got {type(data).__name__}")
+    _check_key_names(data, source)
     kwargs: dict = {}
     for key, value in data.items():
         if key in _TOP_LEVEL:
@@ -173,6 +176,19 @@ def scene_config_from_dict(data: dict, source: str = "<dict>", base_dir: str = "
         raise ConfigError(f"{source}: {exc}") from None
 
 
+def _check_key_names(value, source: str, prefix: str = "") -> None:
+    """Refuse keys no scene key can be (not printable, e.g. a quoted TOML key holding a newline)
+    before they reach an error message, which must stay one line."""
+    if isinstance(value, list):
+        for v in value:
+            _check_key_names(v, source, prefix)
+    elif isinstance(value, dict):
+        for key, v in value.items():
+            if not isinstance(key, str) or not key.isprintable():
+                raise ConfigError(f"{source}: {prefix}{key!r}: unknown key")
+            _check_key_names(v, source, f"{prefix}{key}.")
+
+
 def _not_table(source, i, v):
     raise ConfigError(f"{source}: object[{i}]: expected a table, got {v!r}")
 
@@ -196,4 +212,8 @@ def load_scene_config(name_or_path: str | Path) -> SceneConfig:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputFileError(path, f"not valid TOML: {exc}") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (Python's int conversion limit)
+        raise InputFileError(path, f"not valid TOML: {' '.join(str(exc).split())[:120]}") from None
+    except RecursionError:
+        raise InputFileError(path, "not valid TOML: nested too deeply") from None
     return scene_config_from_dict(data, source=str(path), base_dir=str(path.parent.resolve()))

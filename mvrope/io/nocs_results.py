@@ -37,8 +37,9 @@ def _numeric(name: str, value) -> np.ndarray:
         arr = np.asarray(value)
     except ValueError:
         raise ValueError(f"{name}: not a rectangular array") from None
-    if arr.size and not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
-        raise ValueError(f"{name}: expected numbers, got dtype {arr.dtype}")
+    if arr.size and not ((np.issubdtype(arr.dtype, np.number) and not np.issubdtype(arr.dtype, np.complexfloating))
+                         or arr.dtype == bool):
+        raise ValueError(f"{name}: expected real numbers, got dtype {arr.dtype}")
     if arr.size and not np.all(np.isfinite(arr.astype(np.float64))):
         raise ValueError(f"{name}: values must be finite")
     return arr
@@ -159,7 +160,9 @@ def read_pickle_dict(path: str | os.PathLike) -> dict:
     except OSError as exc:
         raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from None
     except RefusedPickleError as exc:
-        raise InputFileError(path, f"not loaded: it names {exc.module}.{exc.name}, which a NOCS pickle never "
+        named = f"{exc.module}.{exc.name}"
+        named = named if named.isprintable() else repr(named)  # a crafted name may hold a newline
+        raise InputFileError(path, f"not loaded: it names {named}, which a NOCS pickle never "
                                    f"needs (only numpy arrays and builtin containers are allowed)") from None
     except Exception as exc:  # a truncated or foreign pickle fails in many ways
         detail = " ".join(str(exc).split())

@@ -211,8 +211,8 @@ def _read_utf8(path: Path) -> str:
 def _read_json(path: Path):
     try:
         return json.loads(_read_utf8(path))
-    except json.JSONDecodeError as exc:
-        raise InputFileError(path, f"not valid JSON: {exc}") from None
+    except ValueError as exc:  # JSONDecodeError, or an integer of more than 4300 digits
+        raise InputFileError(path, f"not valid JSON: {' '.join(str(exc).split())[:160]}") from None
     except RecursionError:
         raise InputFileError(path, "not valid JSON: nested too deeply") from None
 
@@ -295,10 +295,13 @@ class SequenceFolder:
         if self.timestamps_s.size == 0:
             raise InputFileError(meta_path, "timestamps: no frames")
         scale = self.meta["depth_scale"]
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale < float("inf"):
+        try:
+            self.depth_scale = float(scale) if isinstance(scale, (int, float)) and not isinstance(scale, bool) else 0.0
+        except OverflowError:
+            self.depth_scale = float("inf")
+        if not 0 < self.depth_scale < float("inf"):
             raise InputFileError(meta_path, f"depth_scale: expected a positive number (PNG units per metre), "
-                                            f"got {scale!r}")
-        self.depth_scale = float(scale)
+                                            f"got {str(scale)[:40]}")
         """Depth PNG units per metre (sequence.json's depth_scale; the project writes 1000)."""
         self.extrinsics = {key: _finite_array(meta_path, key, self.meta[key], (4, 4))
                            for key in ("T_cam_imu", "T_left_right") if key in self.meta}

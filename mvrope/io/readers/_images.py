@@ -17,7 +17,11 @@ from mvrope.errors import InputFileError
 def read_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     """Decode an image file as OpenCV stores it (BGR channel order, dtype as in the file)."""
     path = Path(path)
-    if not path.is_file():
+    try:
+        found = path.is_file()  # raises for a name the system refuses (ENAMETOOLONG, EACCES on a folder)
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from None
+    if not found:
         raise InputFileError(path, "file not found")
     try:
         data = np.fromfile(path, dtype=np.uint8)

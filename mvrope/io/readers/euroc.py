@@ -81,6 +81,10 @@ def read_sensor_yaml(path: str | Path) -> dict:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise InputFileError(path, f"not valid YAML: {' '.join(str(exc).split())}") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (Python's int conversion limit)
+        raise InputFileError(path, f"not valid YAML: {' '.join(str(exc).split())[:120]}") from None
+    except RecursionError:
+        raise InputFileError(path, "not valid YAML: nested too deeply") from None
     if not isinstance(data, dict):
         raise InputFileError(path, "expected a mapping of sensor settings")
     return data
@@ -93,7 +97,7 @@ def _numbers(cfg: dict, key: str, count: int, path: Path) -> np.ndarray:
     try:
         # float() also takes what YAML 1.1 leaves as strings, such as "1e-05".
         arr = np.array([float(v) for v in value], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputFileError(path, f"{key}: expected a list of {count} numbers, got {value!r}") from None
     if arr.size != count or not np.all(np.isfinite(arr)):
         raise InputFileError(path, f"{key}: expected {count} finite numbers, got {arr.size}")
@@ -140,6 +144,17 @@ def read_camera_yaml(path: Path) -> dict:
             "distortion_model": dist_model}
 
 
+def _nanoseconds(field: str, path: Path, line_no: int) -> int:
+    """A timestamp field (integer nanoseconds, int64 as in the release)."""
+    try:
+        ns = int(field)
+    except ValueError:
+        raise InputFileError(path, f"line {line_no}: not an integer nanosecond timestamp: {field[:40]!r}") from None
+    if not 0 <= ns < 2 ** 63:
+        raise InputFileError(path, f"line {line_no}: timestamp {field[:40]} ns is outside 0..2^63-1")
+    return ns
+
+
 def read_camera_csv(path: Path) -> tuple[np.ndarray, list[str]]:
     """cam*/data.csv -> (N,) int64 timestamps (ns), increasing, and N image file names."""
     if not path.is_file():
@@ -152,10 +167,7 @@ def read_camera_csv(path: Path) -> tuple[np.ndarray, list[str]]:
         fields = [f.strip() for f in line.split(",")]
         if len(fields) != 2 or not fields[1]:
             raise InputFileError(path, f"line {n}: expected 'timestamp [ns],filename', got {line!r}")
-        try:
-            stamps.append(int(fields[0]))
-        except ValueError:
-            raise InputFileError(path, f"line {n}: not an integer nanosecond timestamp: {fields[0]!r}") from None
+        stamps.append(_nanoseconds(fields[0], path, n))
         names.append(fields[1])
     if not stamps:
         raise InputFileError(path, "no images listed")
@@ -184,8 +196,8 @@ def read_groundtruth_csv(path: Path) -> dict:
             fields = fields[:-1]
         if len(fields) not in (8, 17):
             raise InputFileError(path, f"line {n}: expected 17 values (t, p, q wxyz, v, b_w, b_a) or 8, got {len(fields)}")
+        ns.append(_nanoseconds(fields[0], path, n))
         try:
-            ns.append(int(fields[0]))
             values = [float(v) for v in fields[1:]]
         except ValueError:
             raise InputFileError(path, f"line {n}: not a number in {line!r}") from None
@@ -270,8 +282,17 @@ class EurocSequence:
         if (mav / "imu0" / "sensor.yaml").is_file():
             imu_yaml = read_sensor_yaml(mav / "imu0" / "sensor.yaml")
             T_B_imu = sensor_T_BS(imu_yaml, mav / "imu0" / "sensor.yaml")
-            noise = {ours: float(imu_yaml[theirs]) for theirs, ours in _IMU_NOISE_KEYS.items()
-                     if isinstance(imu_yaml.get(theirs), (int, float))}
+            noise = {}
+            for theirs, ours in _IMU_NOISE_KEYS.items():
+                value = imu_yaml.get(theirs)
+                if isinstance(value, (int, float)) and not isinstance(value, bool):
+                    try:
+                        noise[ours] = float(value)
+                    except OverflowError:
+                        raise InputFileError(mav / "imu0" / "sensor.yaml", f"{theirs}: {value} is too large") from None
+                    if not (np.isfinite(noise[ours]) and noise[ours] >= 0):
+                        raise InputFileError(mav / "imu0" / "sensor.yaml",
+                                             f"{theirs}: expected a noise density >= 0, got {value}")
             if noise:
                 self.meta["imu_noise"] = noise  # read by mvrope.slam.imu_preintegration.ImuNoise.from_meta
         if (mav / "imu0" / "data.csv").is_file():

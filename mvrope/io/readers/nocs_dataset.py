@@ -241,12 +241,14 @@ class NocsScene:
                 path = self.models_dir / f"{row.model_id}.txt"
             else:
                 path = self.models_dir / row.synset / row.model_id / "bbox.txt"
-            if not path.is_file():
-                raise InputFileError(path, "file not found")
             try:
                 values = np.loadtxt(path, dtype=np.float64, ndmin=1)
+            except FileNotFoundError:
+                raise InputFileError(path, "file not found") from None
+            except OSError as exc:  # e.g. a model name from the meta file too long for a file name
+                raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from None
             except ValueError as exc:
-                raise InputFileError(path, f"not a table of numbers: {exc}") from None
+                raise InputFileError(path, f"not a table of numbers: {' '.join(str(exc).split())}") from None
             if row.synset is None:
                 if values.shape != (3,) or not np.linalg.norm(values) > 0:
                     raise InputFileError(path, f"expected 3 positive box extents, got shape {values.shape}")
