@@ -21,6 +21,11 @@ class InputFileError(MvropeError):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
 
+    def __reduce__(self):
+        # Rebuilt from (path, problem), not from the message: a worker process's error must reach
+        # the parent (multiprocessing pickles it; unpickling from args alone fails and the pool hangs).
+        return type(self), (self.path, self.problem)
+
 
 class RenderBackendError(MvropeError):
     """No headless OpenGL backend could be started."""

@@ -374,3 +374,21 @@ def test_a_failed_write_while_making_a_data_set_leaves_no_partial_scene_folder(t
                     "--no-progress"], capsys, scene, "simulated: ENOSPC")
     assert not scene.exists()
     assert not [p for p in out.rglob("*") if ".partial" in p.name]
+
+
+def test_an_input_error_survives_pickling_so_worker_processes_report_it():
+    err = InputFileError("/data/train/00003", "cannot write 0000_meta.txt: No space left on device")
+    back = pickle.loads(pickle.dumps(err))
+    assert type(back) is InputFileError and (back.path, back.problem, str(back)) == (err.path, err.problem, str(err))
+
+
+def test_an_input_error_in_a_spawned_worker_reaches_the_parent_instead_of_hanging_the_pool(tmp_path):
+    import multiprocessing
+
+    from mvrope.io.tum import read_tum
+
+    missing = tmp_path / "missing.txt"
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        with pytest.raises(InputFileError, match="file not found") as info:
+            pool.apply_async(read_tum, (missing,)).get(timeout=120)
+    assert info.value.path == str(missing)
