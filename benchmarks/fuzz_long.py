@@ -48,7 +48,7 @@ def run_format(fmt: str, examples: int) -> dict:
         test()
     except BaseException as exc:  # hypothesis re-raises each distinct failure (an ExceptionGroup for several)
         failures = len(exc.exceptions) if isinstance(exc, BaseExceptionGroup) else 1
-        report = "".join(traceback.format_exception(exc))[-4000:]
+        report = "".join(traceback.format_exception(exc))[-30_000:]
     tried, refused = TRIED[fmt], REFUSED[fmt]
     return {"format": fmt, "tried": tried, "refused": refused, "failures": failures,
             "seconds": time.perf_counter() - start, "report": report}

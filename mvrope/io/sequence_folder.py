@@ -7,6 +7,7 @@ and a small thread pool (PNG encoding releases the GIL), so a sequence appears w
 
 from __future__ import annotations
 
+import functools
 import json
 import pickle
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -269,11 +270,24 @@ def _finite_array(meta_path: Path, key: str, value, shape: tuple[int, ...] | Non
     return arr
 
 
+def _depth_scale(meta_path: Path, value) -> float:
+    """sequence.json's depth_scale (depth PNG units per metre): a positive finite number."""
+    scale = 0.0
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        scale = float(value) if abs(value) < 1e300 else float("inf")  # float() of a huge int overflows
+    if not 0 < scale < float("inf"):
+        raise InputFileError(meta_path, f"depth_scale: expected a positive number (PNG units per metre), "
+                                        f"got {value!r:.40}")
+    return scale
+
+
 class SequenceFolder:
     """A sequence folder opened for reading; frames load lazily with :meth:`frame`.
 
     intrinsics, timestamps_s (N,), T_world_cam (N, 4, 4) ground truth, meta (sequence.json dict),
-    objects (objects.json list).
+    objects (objects.json list), depth_scale (depth PNG units per metre, sequence.json's; the
+    project writes 1000), extrinsics ({"T_cam_imu", "T_left_right"}: (4, 4) float64, where given).
+    Every malformed file is an InputFileError naming it.
     """
 
     def __init__(self, path: str | Path):
@@ -294,15 +308,7 @@ class SequenceFolder:
         self.timestamps_s = _finite_array(meta_path, "timestamps", self.meta["timestamps"])
         if self.timestamps_s.size == 0:
             raise InputFileError(meta_path, "timestamps: no frames")
-        scale = self.meta["depth_scale"]
-        try:
-            self.depth_scale = float(scale) if isinstance(scale, (int, float)) and not isinstance(scale, bool) else 0.0
-        except OverflowError:
-            self.depth_scale = float("inf")
-        if not 0 < self.depth_scale < float("inf"):
-            raise InputFileError(meta_path, f"depth_scale: expected a positive number (PNG units per metre), "
-                                            f"got {str(scale)[:40]}")
-        """Depth PNG units per metre (sequence.json's depth_scale; the project writes 1000)."""
+        self.depth_scale = _depth_scale(meta_path, self.meta["depth_scale"])
         self.extrinsics = {key: _finite_array(meta_path, key, self.meta[key], (4, 4))
                            for key in ("T_cam_imu", "T_left_right") if key in self.meta}
         gt_path = self.path / "groundtruth.txt"
@@ -336,8 +342,7 @@ class SequenceFolder:
             raise InputFileError(f"{stem}_color.png", f"size {color.shape[1]}x{color.shape[0]} does not match "
                                                       f"the intrinsics' {I.width}x{I.height}")
         optional = {}
-        def depth(path):
-            return read_depth_png_m(path, self.depth_scale)
+        depth = functools.partial(read_depth_png_m, depth_scale=self.depth_scale)
         for key, suffix, reader in (("depth_m", "depth", depth), ("depth_gt_m", "depth_gt", depth),
                                     ("mask", "mask", read_mask_png), ("right_rgb", "right", read_color_png)):
             path = Path(f"{stem}_{suffix}.png")

@@ -387,6 +387,9 @@ def _yaml_structured(name):
           b"gyroscope_noise_density: " + b"9" * 400 + b"\n"))
 @example(("mav0/cam0/sensor.yaml", b"resolution: " + b"1" * 5000 + b"\n"))
 @example(("mav0/cam0/sensor.yaml", b"[" * 5000))
+@example(("mav0/cam0/sensor.yaml", b"resolution: [16384, 16384]\nintrinsics: [20, 21, 7, 5]\nT_BS: {rows: 4, cols: 4, "
+          b"data: [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]}\n"))  # took 51 s: undistortion maps first
+@example(("mav0/cam0/sensor.yaml", b'T_BS:\n  rows: 4\n  cols: "4\\n0.0"\n'))  # a multi-line error
 @example(("mav0/cam0/sensor.yaml", b"resolution: [1e15, 12]\nintrinsics: [20, 21, 7, 5]\nT_BS: {rows: 4, cols: 4, "
           b"data: [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]}\n"))
 def test_fuzz_euroc_yaml(case):

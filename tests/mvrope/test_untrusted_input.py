@@ -266,7 +266,7 @@ def test_depth_png_values_are_divided_by_the_sequences_depth_scale(tmp_path, dep
     assert np.all(frame.depth_m == np.float32(0.5)) and np.all(frame.depth_gt_m == np.float32(0.5))
 
 
-@pytest.mark.parametrize("depth_scale", [0, -1000, "1000", None, True, 1e400])
+@pytest.mark.parametrize("depth_scale", [0, -1000, "1000", "1\n2", None, True, 1e400, 10 ** 400, [1000]])
 def test_a_depth_scale_that_is_not_a_positive_number_is_one_line_through_run(seq, tmp_path, capsys, depth_scale):
     edit_json(seq / "sequence.json", depth_scale=depth_scale)
     out = tmp_path / "out"

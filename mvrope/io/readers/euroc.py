@@ -34,6 +34,7 @@ What the reader does with the source's quirks:
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import cv2
@@ -67,6 +68,18 @@ _IMU_NOISE_KEYS = {"gyroscope_noise_density": "gyro_noise_density", "gyroscope_r
 """imu0/sensor.yaml's noise keys (Kalibr's names) -> ImuNoise's."""
 
 
+MAX_YAML_NESTING = 64
+"""Deepest flow-collection nesting ([ ], { }) read from a sensor.yaml; the release's is 1."""
+
+
+def _bracket_depth(text: str) -> int:
+    depth = deepest = 0
+    for m in re.finditer(r"[\[\]{}]", text):
+        depth = depth + 1 if m.group() in "[{" else max(depth - 1, 0)
+        deepest = max(deepest, depth)
+    return deepest
+
+
 def read_sensor_yaml(path: str | Path) -> dict:
     """A EuRoC sensor.yaml as a dict (a leading OpenCV-style '%YAML:1.0' line is tolerated)."""
     path = Path(path)
@@ -77,6 +90,8 @@ def read_sensor_yaml(path: str | Path) -> dict:
     text = path.read_text(encoding="utf-8", errors="replace")
     if text.startswith("%YAML:"):
         text = text.split("\n", 1)[1] if "\n" in text else ""
+    if _bracket_depth(text) > MAX_YAML_NESTING:  # PyYAML takes seconds to fail on thousands of levels
+        raise InputFileError(path, f"not valid YAML: nested more than {MAX_YAML_NESTING} levels deep")
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -110,7 +125,7 @@ def sensor_T_BS(cfg: dict, path: Path) -> np.ndarray:
     if not isinstance(block, dict):
         raise InputFileError(path, "missing key 'T_BS' (with rows, cols, data)")
     if block.get("rows", 4) != 4 or block.get("cols", 4) != 4:
-        raise InputFileError(path, f"T_BS: expected 4x4, got {block.get('rows')}x{block.get('cols')}")
+        raise InputFileError(path, f"T_BS: expected 4x4, got {block.get('rows')!r}x{block.get('cols')!r}")
     T = _numbers(block, "data", 16, path).reshape(4, 4)
     R = T[:3, :3]
     if not (np.allclose(T[3], [0, 0, 0, 1]) and np.allclose(R.T @ R, np.eye(3), atol=RIGID_TOLERANCE)
@@ -219,8 +234,19 @@ def read_groundtruth_csv(path: Path) -> dict:
             "bias_gyro_rad_s": data[:, 10:13], "bias_accel_m_s2": data[:, 13:16]}
 
 
-def _undistort_maps(K: np.ndarray, distortion: np.ndarray, width: int, height: int):
-    return cv2.initUndistortRectifyMap(K, distortion, None, K, (width, height), cv2.CV_32FC1)
+class _UndistortMaps:
+    """cv2.remap maps that undistort onto the same K, built at the first image: only once an image
+    of the calibration's size exists (a typo'd resolution would otherwise build huge maps first)."""
+
+    def __init__(self, K: np.ndarray, distortion: np.ndarray, width: int, height: int):
+        self._args = (K, distortion, None, K, (width, height), cv2.CV_32FC1)
+        self._maps = None
+
+    def remap(self, rgb: np.ndarray) -> np.ndarray:
+        if self._maps is None:
+            self._maps = cv2.initUndistortRectifyMap(*self._args)
+        return cv2.remap(rgb, self._maps[0], self._maps[1], interpolation=cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_CONSTANT)
 
 
 class EurocSequence:
@@ -246,7 +272,7 @@ class EurocSequence:
         self.timestamps_s = self.ns * 1e-9
         self.left_paths = [mav / "cam0" / "data" / name for name in names]
         I = self.intrinsics
-        self._left_maps = _undistort_maps(I.K, cam0["distortion"], I.width, I.height) if undistort else None
+        self._left_maps = _UndistortMaps(I.K, cam0["distortion"], I.width, I.height) if undistort else None
         self.meta = {"source": "euroc", "timestamps_ns": self.ns, "T_B_cam0": cam0["T_BS"],
                      "distortion": {"model": cam0["distortion_model"], "coefficients": cam0["distortion"].tolist(),
                                     "applied": "undistorted on load onto the same K" if undistort
@@ -271,7 +297,7 @@ class EurocSequence:
                                      "needs one image size)")
             self._right_intrinsics = J
             if undistort:
-                self._right_maps = _undistort_maps(J.K, cam1["distortion"], J.width, J.height)
+                self._right_maps = _UndistortMaps(J.K, cam1["distortion"], J.width, J.height)
             self.meta.update({"right_intrinsics": J.to_dict(), "T_B_cam1": cam1["T_BS"],
                               "right_distortion": {"model": cam1["distortion_model"],
                                                    "coefficients": cam1["distortion"].tolist()}})
@@ -289,7 +315,7 @@ class EurocSequence:
                     try:
                         noise[ours] = float(value)
                     except OverflowError:
-                        raise InputFileError(mav / "imu0" / "sensor.yaml", f"{theirs}: {value} is too large") from None
+                        raise InputFileError(mav / "imu0" / "sensor.yaml", f"{theirs}: {str(value)[:40]}... is too large") from None
                     if not (np.isfinite(noise[ours]) and noise[ours] >= 0):
                         raise InputFileError(mav / "imu0" / "sensor.yaml",
                                              f"{theirs}: expected a noise density >= 0, got {value}")
@@ -325,13 +351,11 @@ class EurocSequence:
     def __len__(self) -> int:
         return len(self.ns)
 
-    def _load(self, path: Path, intrinsics: Intrinsics, maps) -> np.ndarray:
+    def _load(self, path: Path, intrinsics: Intrinsics, maps: _UndistortMaps | None) -> np.ndarray:
         image = read_image(path)
         check_size(image, intrinsics.width, intrinsics.height, path, "sensor.yaml's resolution")
         rgb = to_rgb8(image, path)
-        if maps is not None:
-            rgb = cv2.remap(rgb, maps[0], maps[1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        return rgb
+        return maps.remap(rgb) if maps is not None else rgb
 
     def frame(self, index: int, parts: frozenset[str] | None = None) -> Frame:
         """Frame ``index``; parts : the optional fields to read (mvrope.types.FRAME_PARTS), None = all."""
