@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import pickle
+import pickletools
 
 ALLOWED_GLOBALS: frozenset[tuple[str, str]] = frozenset({
     *((module, name) for module in ("numpy.core.multiarray", "numpy._core.multiarray")
@@ -41,11 +42,29 @@ class NocsUnpickler(pickle.Unpickler):
         return super().find_class(module, name)
 
 
-def safe_load(file, encoding: str = "latin1"):
-    """Unpickle from a binary file object through :class:`NocsUnpickler` (latin1 reads numpy
-    arrays pickled by Python 2)."""
-    return NocsUnpickler(file, encoding=encoding).load()
+def check_memo_indices(data: bytes) -> None:
+    """Refuse a memo index beyond the opcodes before it: a pickler numbers its memo entries in
+    order, and the C unpickler grows its memo array to the index given, so 9 crafted bytes
+    (LONG_BINPUT 795631973) would cost it gigabytes and seconds before any other check."""
+    try:
+        for count, (opcode, arg, pos) in enumerate(pickletools.genops(data)):
+            if opcode.name in _PUT_OPCODES and int(arg) > count:
+                raise pickle.UnpicklingError(f"memo index {arg} at byte {pos} is beyond the {count} opcodes before it")
+    except (ValueError, TypeError) as exc:  # an unknown opcode or a truncated argument
+        raise pickle.UnpicklingError(" ".join(str(exc).split())) from None
+
+
+_PUT_OPCODES = frozenset({"PUT", "BINPUT", "LONG_BINPUT"})
 
 
 def safe_loads(data: bytes, encoding: str = "latin1"):
-    return safe_load(io.BytesIO(data), encoding)
+    """Unpickle ``data`` through :class:`NocsUnpickler` (latin1 reads numpy arrays pickled by
+    Python 2), after :func:`check_memo_indices`."""
+    check_memo_indices(data)
+    return NocsUnpickler(io.BytesIO(data), encoding=encoding).load()
+
+
+def safe_load(file, encoding: str = "latin1"):
+    """:func:`safe_loads` of a binary file object's whole content (read first: a crafted length
+    field then cannot make a buffered reader allocate it)."""
+    return safe_loads(file.read(), encoding)

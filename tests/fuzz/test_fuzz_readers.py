@@ -410,6 +410,7 @@ def _nocs_files() -> dict[str, bytes]:
 @FUZZ
 @given(st.deferred(lambda: st.one_of(*(st.tuples(st.just(name), st.one_of(mutated_bytes(data), st.none()))
                                        for name, data in _nocs_files().items()))))
+@example(("gts/results_test_scene_1_0000.pkl", b"\x80\x02}q\x00(X\x01\x00\x00\x00areal/tu."))  # memo 795631973: 10 s
 def test_fuzz_nocs_real_folder(case):
     name, content = case
     _, _, nocs = _meta_targets()

@@ -5,6 +5,7 @@ a failed write (disk full, no permission) leaves no partial folder."""
 import errno
 import json
 import pickle
+import struct
 import sys
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import pytest
 from mvrope.cli import main as mvrope_main
 from mvrope.errors import InputFileError
 from mvrope.io.readers import read_sequence
+from mvrope.io.nocs_results import load_results
 from mvrope.io.sequence_folder import read_gt_pickle, read_meta
 from mvrope.io.tum import read_tum
 
@@ -392,3 +394,13 @@ def test_an_input_error_in_a_spawned_worker_reaches_the_parent_instead_of_hangin
         with pytest.raises(InputFileError, match="file not found") as info:
             pool.apply_async(read_tum, (missing,)).get(timeout=120)
     assert info.value.path == str(missing)
+
+
+def test_a_pickle_with_a_huge_memo_index_is_refused_before_the_unpickler_grows_its_memo(tmp_path):
+    """Found by the long fuzz run: LONG_BINPUT 795631973 made the C unpickler allocate gigabytes
+    (10-20 s) before failing."""
+    path = tmp_path / "results_test_scene_1_0000.pkl"
+    path.write_bytes(b"\x80\x02}q\x00(X\x01\x00\x00\x00ar" + struct.pack("<I", 795631973) + b"tu.")
+    with pytest.raises(InputFileError, match="memo index 795631973 .* beyond") as info:
+        load_results(path)
+    assert str(path) in str(info.value)
