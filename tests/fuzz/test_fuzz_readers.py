@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import pickle
 import tempfile
 from pathlib import Path
@@ -141,15 +142,19 @@ def test_fuzz_scene_toml(case):
 # ---------------------------------------------------------------------------------------------
 # The project's sequence folder: sequence.json, objects.json, meta.txt, PNGs, gt pickles
 
-_TEMPLATES: dict[str, Path] = {}
-_TMP = tempfile.TemporaryDirectory(prefix="mvrope-fuzz-")
+_TEMPLATES: dict[tuple[int, str], Path] = {}
+_TMP: dict[int, tempfile.TemporaryDirectory] = {}
 
 
 def template(name: str, write) -> Path:
-    """A valid folder written once per process (the tests restore every file they damage)."""
-    if name not in _TEMPLATES:
-        _TEMPLATES[name] = write(Path(_TMP.name) / name)
-    return _TEMPLATES[name]
+    """A valid folder written once per process (the tests restore every file they damage; each
+    process has its own, so parallel runs do not damage each other's)."""
+    pid = os.getpid()
+    if pid not in _TMP:
+        _TMP[pid] = tempfile.TemporaryDirectory(prefix="mvrope-fuzz-")
+    if (pid, name) not in _TEMPLATES:
+        _TEMPLATES[pid, name] = write(Path(_TMP[pid].name) / name)
+    return _TEMPLATES[pid, name]
 
 
 def project_sequence() -> Path:
