@@ -21,41 +21,37 @@ from mvrope.io.atomic import write_text_atomic
 
 DEFAULT_MAX_DIFF_S = 0.01
 """Largest time difference of an associated pair (s); evo's default."""
-MIN_QUATERNION_NORM = 1e-9
-"""A quaternion shorter than this (after scaling its largest component to 1) is a zero quaternion."""
 FILE_QUATERNION_NORM_RANGE = (0.5, 2.0)
 """Norms a quaternion read from a file may have: the formats store unit quaternions, printed to a
 few digits (TUM's ground truth has 4 decimals, a norm error ~1e-4), so anything outside this wide
 band is not a rotation as written (e.g. huge components, swapped columns) and is bad input."""
 
 
+def _scaled_by_peak(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 4) quaternions -> (N,) largest |component| and the quaternions divided by it (0 where
+    that is 0): their norms stay finite for components near the float limit (1e200 squared is inf)."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    peak = np.max(np.abs(q), axis=1) if len(q) else np.zeros(0)
+    return peak, q / np.where(peak > 0, peak, 1.0)[:, None]
+
+
+def normalize_quaternions(q: np.ndarray) -> np.ndarray:
+    """(N, 4) finite, non-zero quaternions -> unit quaternions, exact for any magnitude."""
+    _, scaled = _scaled_by_peak(q)
+    return scaled / np.linalg.norm(scaled, axis=1, keepdims=True)
+
+
 def file_quaternion_problem(q) -> str | None:
     """Why a quaternion (4 finite numbers) read from a file is not a unit quaternion, or None."""
-    peak = float(np.max(np.abs(q)))
-    norm = peak * float(normalize_quaternions(np.asarray(q, dtype=np.float64))[1][0]) if peak > 0 else 0.0
+    peak, scaled = _scaled_by_peak(q)
+    with np.errstate(over="ignore"):
+        norm = float(peak[0] * np.linalg.norm(scaled[0]))
     lo, hi = FILE_QUATERNION_NORM_RANGE
     if norm == 0.0:
         return "zero quaternion"
     if not lo <= norm <= hi:
         return f"the quaternion has norm {norm:.3g}, not a unit quaternion (norm {lo}..{hi} accepted)"
     return None
-
-
-def normalize_quaternions(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 4) quaternions -> (unit quaternions, relative norms |q| / max|q_i|).
-
-    Dividing by the largest component first keeps the norm finite for components near the float
-    limit (1e200 squared overflows to inf) and above zero for tiny ones; a relative norm below
-    :data:`MIN_QUATERNION_NORM` (only an all-zero quaternion, as the largest component is 1) marks
-    a zero quaternion. Non-finite input gives NaN.
-    """
-    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
-    peak = np.max(np.abs(q), axis=1, keepdims=True) if len(q) else np.zeros((0, 1))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scaled = np.where(peak > 0, q / np.where(peak > 0, peak, 1.0), 0.0)
-        norm = np.linalg.norm(scaled, axis=1)
-        unit = scaled / np.where(norm > 0, norm, 1.0)[:, None]
-    return unit, norm
 
 
 @dataclass(frozen=True)
@@ -81,10 +77,10 @@ class TumTrajectory:
                              f"{q.shape[0]} quaternions")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
             raise ValueError("non-finite timestamp, position or quaternion")
-        unit, norm = normalize_quaternions(q)
-        if np.any(norm < MIN_QUATERNION_NORM):
-            raise ValueError(f"zero quaternion at pose {int(np.flatnonzero(norm < MIN_QUATERNION_NORM)[0])}")
-        for name, value in (("timestamps_s", t), ("positions_m", p), ("q_xyzw", unit)):
+        zero = ~np.any(q != 0, axis=1)
+        if np.any(zero):
+            raise ValueError(f"zero quaternion at pose {int(np.flatnonzero(zero)[0])}")
+        for name, value in (("timestamps_s", t), ("positions_m", p), ("q_xyzw", normalize_quaternions(q))):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
 

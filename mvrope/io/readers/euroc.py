@@ -228,7 +228,7 @@ def read_groundtruth_csv(path: Path) -> dict:
     if np.any(np.diff(t_ns) <= 0):
         raise InputFileError(path, "timestamps must increase")
     data = np.asarray(rows)
-    q_wxyz = normalize_quaternions(data[:, 3:7])[0]
+    q_wxyz = normalize_quaternions(data[:, 3:7])
     return {"timestamps_ns": t_ns, "timestamps_s": t_ns * 1e-9, "p_m": data[:, 0:3],
             "q_xyzw": q_wxyz[:, [1, 2, 3, 0]], "v_m_s": data[:, 7:10],
             "bias_gyro_rad_s": data[:, 10:13], "bias_accel_m_s2": data[:, 13:16]}
