@@ -15,10 +15,10 @@ from training.nocs_dataset import SYMMETRIC_IDS
 
 MAX_SHIPPED_BYTES = 20 * 2**20
 """Issue 12: the checkpoint in the repository stays under 20 MB."""
-MEAN_ERROR_BOUND = 0.04
+MEAN_ERROR_BOUND = 0.03
 """Mean |NOCS error| per instance (box diagonals) on the held-out scene below: the shipped
-checkpoint measured 0.029 (15 instances), an untrained network 0.31. A retrained checkpoint
-that lands more than a third worse than the shipped one fails here."""
+checkpoint measured 0.022 (15 instances; the one before it 0.029), an untrained network 0.31. A
+retrained checkpoint that lands more than a third worse than the shipped one fails here."""
 
 
 def test_shipped_checkpoint_is_small_and_is_the_documented_network():
