@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from mvrope.errors import ConfigError, InputFileError
-from mvrope.io.atomic import write_bytes_atomic, write_text_atomic
+from mvrope.io.atomic import write_output_file
 from mvrope.objects.nocs_checkpoint import Checkpoint, build_network, load_checkpoint, save_checkpoint
 from mvrope.objects.nocs_net import NocsNet, NocsNetConfig, decode_bins
 from mvrope.types import CATEGORIES
@@ -178,7 +178,7 @@ def plot_curves(history: list[dict], path: Path) -> None:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=90)
     plt.close(fig)
-    write_bytes_atomic(path, buffer.getvalue())
+    write_output_file(path, buffer.getvalue())
 
 
 @dataclass(frozen=True)
@@ -270,7 +270,7 @@ def train(data_dirs: list[str | Path], out: str | Path, config: TrainConfig, res
                      "device": device.type}
         save_checkpoint(out, Checkpoint(net=config.net, weights={k: v.detach().cpu() for k, v in net.state_dict().items()},
                                         info=ckpt_info, training=training))
-        write_text_atomic(out.with_suffix(".json"), json.dumps({"config": config.to_dict(), "info": ckpt_info,
+        write_output_file(out.with_suffix(".json"), json.dumps({"config": config.to_dict(), "info": ckpt_info,
                                                                 "history": history}, indent=1))
         plot_curves(history, out.with_suffix(".png"))
 

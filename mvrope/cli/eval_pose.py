@@ -8,7 +8,7 @@ import logging
 
 from mvrope.eval.iou3d import IOU_MODES
 from mvrope.eval.nocs_eval import TABLE_KEYS, NocsEvaluation, evaluate_nocs
-from mvrope.io.atomic import write_bytes_atomic, write_text_atomic
+from mvrope.io.atomic import write_output_file
 from mvrope.io.nocs_results import load_results_dir
 from mvrope.types import CATEGORIES
 
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         png = nocs_ap_curves_png(evaluation)
     print(format_table(evaluation))
     if args.json:
-        write_text_atomic(args.json, json.dumps(report, indent=2) + "\n")
+        write_output_file(args.json, json.dumps(report, indent=2) + "\n")
     if png is not None:
-        write_bytes_atomic(args.plot, png)
+        write_output_file(args.plot, png)
     return 0

@@ -7,7 +7,7 @@ import json
 
 from mvrope.errors import InputFileError
 from mvrope.eval.trajectory_metrics import ALIGN_MODES, TrajectoryMetrics, trajectory_metrics
-from mvrope.io.atomic import write_text_atomic
+from mvrope.io.atomic import write_output_file
 from mvrope.io.tum import DEFAULT_MAX_DIFF_S, associate_timestamps, read_tum
 
 
@@ -54,5 +54,5 @@ def run(args: argparse.Namespace) -> int:
     metrics = evaluate_tum_files(args.est, args.gt, args.align, args.max_diff)
     print(format_metrics(metrics))
     if args.json:
-        write_text_atomic(args.json, json.dumps(metrics.to_dict(), indent=2) + "\n")
+        write_output_file(args.json, json.dumps(metrics.to_dict(), indent=2) + "\n")
     return 0

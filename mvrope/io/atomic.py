@@ -38,6 +38,17 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 
 
+def write_output_file(path: str | Path, data: bytes | str) -> None:
+    """An output the user asked for (a report, a checkpoint), written atomically: an OSError (a full
+    disk, no permission) is the one-line InputFileError naming ``path``, and nothing is left there
+    (unlike :func:`write_bytes_atomic`, whose callers may treat a failed write as harmless)."""
+    data = data.encode("utf-8") if isinstance(data, str) else data
+    try:
+        write_bytes_atomic(path, data)
+    except OSError as exc:
+        raise write_failure(path, exc, Path(path).name) from None
+
+
 class AtomicDirectory:
     """Build a folder under a hidden temporary name beside ``final``; :meth:`commit` renames it.
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from mvrope.errors import InputFileError
-from mvrope.io.atomic import write_bytes_atomic
+from mvrope.io.atomic import write_output_file
 from mvrope.objects.nocs_net import NocsNet, NocsNetConfig
 
 FORMAT = "mvrope-nocs-predictor/1"
@@ -45,7 +45,7 @@ def save_checkpoint(path: str | Path, checkpoint: Checkpoint) -> None:
     buffer = io.BytesIO()
     torch.save({"format": FORMAT, "net": checkpoint.net.to_dict(), "weights": checkpoint.weights,
                 "info": checkpoint.info, "training": checkpoint.training}, buffer)
-    write_bytes_atomic(path, buffer.getvalue())
+    write_output_file(path, buffer.getvalue())
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:

@@ -404,3 +404,50 @@ def test_a_pickle_with_a_huge_memo_index_is_refused_before_the_unpickler_grows_i
     with pytest.raises(InputFileError, match="memo index 795631973 .* beyond") as info:
         load_results(path)
     assert str(path) in str(info.value)
+
+
+def _fail_replace(monkeypatch, suffix: str, err: int = errno.ENOSPC):
+    """Make the atomic rename of any output ending in ``suffix`` fail with OSError(err)."""
+    import mvrope.io.atomic as atomic
+
+    original = atomic.os.replace
+
+    def failing(src, dst):
+        if str(dst).endswith(suffix):
+            raise OSError(err, f"simulated: {errno.errorcode[err]}", str(dst))
+        return original(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", failing)
+
+
+@pytest.mark.parametrize("option, name", [("--json", "m.json"), ("--plot", "ap.png")])
+def test_a_failed_write_of_an_eval_pose_report_is_one_line_and_leaves_nothing(tmp_path, capsys, monkeypatch,
+                                                                               option, name):
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "0000.pkl").write_bytes(pickle.dumps(result_dict()))
+    _fail_replace(monkeypatch, name)
+    line = one_line_error(["eval-pose", results, option, tmp_path / name], capsys, tmp_path / name, "simulated: ENOSPC")
+    assert "cannot write" in line
+    assert not (tmp_path / name).exists() and not list(tmp_path.glob(f".{name}.*"))
+
+
+def test_a_failed_write_of_an_eval_traj_report_is_one_line_and_leaves_nothing(tmp_path, capsys, monkeypatch):
+    est, gt = tmp_path / "est.txt", tmp_path / "gt.txt"
+    gt.write_text(tum_trajectory_text())
+    est.write_text(tum_trajectory_text())
+    _fail_replace(monkeypatch, "m.json", errno.EACCES)
+    one_line_error(["eval-traj", est, gt, "--align", "none", "--json", tmp_path / "m.json"], capsys, tmp_path / "m.json",
+                   "simulated: EACCES")
+    assert not (tmp_path / "m.json").exists() and not list(tmp_path.glob(".m.json.*"))
+
+
+def test_a_failed_checkpoint_write_is_an_input_error_naming_the_file(tmp_path, monkeypatch):
+    from mvrope.objects.nocs_checkpoint import load_checkpoint, save_checkpoint, shipped_checkpoint_path
+
+    checkpoint = load_checkpoint(shipped_checkpoint_path())
+    _fail_replace(monkeypatch, "ckpt.pt")
+    with pytest.raises(InputFileError, match="simulated: ENOSPC") as info:
+        save_checkpoint(tmp_path / "ckpt.pt", checkpoint)
+    assert "ckpt.pt" in str(info.value) and "\n" not in str(info.value)
+    assert list(tmp_path.iterdir()) == []
