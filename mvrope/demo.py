@@ -4,7 +4,6 @@ results in the MV-ROPE paper's layout, fused and single view. ``mvrope demo`` pr
 
 from __future__ import annotations
 
-import dataclasses
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path

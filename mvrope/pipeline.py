@@ -152,17 +152,13 @@ def run_slam_stage(sequence: Sequence, config: RunConfig, progress: Callable[[in
     return result
 
 
-def slam_keyframes(sequence: Sequence, config: RunConfig, stage: NocsStage | None = None,
-                   progress: Callable[[int, int], None] | None = None,
-                   slam=None) -> Iterator[tuple[Keyframe, Frame]]:
-    """Keyframes from the dense SLAM (poses in the first keyframe's frame, metric depth, pose
-    covariances); masks and NOCS maps as the config asks. ``slam``: a result of
-    :func:`run_slam_stage` (None: run it here, with ``progress(frame, n_frames)``)."""
-    check_stages_available(config)
+def slam_keyframes(sequence: Sequence, config: RunConfig, slam,
+                   stage: NocsStage | None = None) -> Iterator[tuple[Keyframe, Frame]]:
+    """Keyframes from a result of :func:`run_slam_stage` (poses in the first keyframe's frame,
+    metric depth, pose covariances); masks and NOCS maps as the config asks."""
     stage = stage if stage is not None else NocsStage(config)
     masks = None if config.masks == "gt" else MaskFolder(config.masks)
-    result = slam if slam is not None else run_slam_stage(sequence, config, progress)
-    for k, skf in enumerate(result.keyframes):
+    for k, skf in enumerate(slam.keyframes):
         frame = sequence.frame(skf.frame_index)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else skf.depth_m)
@@ -213,7 +209,7 @@ def run(sequence: Sequence, config: RunConfig,
                        "frames_not_integrated": [e.frame_index for e in slam.events],
                        "n_loop_edges": len(slam.loop_edges), "scale_sigma_rel": slam.scale_sigma_rel,
                        "timings_s": dict(slam.timings_s)}
-        source = slam_keyframes(sequence, config, stage, slam=slam)
+        source = slam_keyframes(sequence, config, slam, stage)
         progress = None
     t_load = time.perf_counter()
     for keyframe, frame in source:

@@ -36,5 +36,7 @@ def test_demo_runs_the_whole_pipeline_without_oracles_and_prints_the_paper_table
     assert not (config["oracle_poses"] or config["oracle_nocs"] or config["oracle_depth"]) and config["masks"] == "gt"
     assert metrics["timings_s"]["slam"] > 0 and metrics["timings_s"]["nocs"] > 0
     assert metrics["trajectory"]["ate_rmse_m"] < DEMO_ATE_M
-    assert set(metrics["nocs_map"]["mean_present_classes"]) == set(metrics["nocs_map_single_view"]["mean_present_classes"])
+    # the single-view rows score the same keyframes' registrations against the same instances
+    assert metrics["nocs_map_single_view"]["present_classes"] == metrics["nocs_map"]["present_classes"]
+    assert metrics["nocs_map_single_view"]["n_images"] == metrics["nocs_map"]["n_images"] == metrics["n_keyframes"]
     assert len(list((run / "results").glob("*.pkl"))) == metrics["n_keyframes"]

@@ -17,12 +17,11 @@ import tomllib
 import numpy as np
 import pytest
 
-from mvrope.eval.nocs_eval import evaluate_nocs
 from mvrope.eval.run_evaluation import evaluate_run
 from mvrope.eval.trajectory_metrics import trajectory_metrics
 from mvrope.io.readers import read_sequence
 from mvrope.pipeline import RunConfig, run, run_nocs_results
-from mvrope.types import CATEGORIES, SYMMETRIC_CATEGORIES
+from mvrope.types import SYMMETRIC_CATEGORIES
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
 
@@ -87,7 +86,7 @@ def test_the_slam_trajectory_is_metric(slam_run):
     assert abs(sim3.scale - 1) < SLAM_SCALE_REL
 
 
-def test_every_object_is_found_once_with_exact_inputs(sequence, exact_run):
+def test_every_object_is_found_once_with_exact_inputs(exact_run):
     result, evaluation = exact_run
     summary = evaluation.metrics["objects_summary"]
     assert summary["n_matched"] == summary["n_gt"] == len(result.objects)

@@ -27,8 +27,9 @@ ATE_M = 0.005
 5000 units per metre quantises to 0.2 mm, far below that."""
 CENTRE_ERROR_M = 0.10
 """Every generated object is found, of its class, within 10 cm of its true centre: a missed, swapped
-or misplaced object fails. Measured with the shipped predictor: worst 7.5 cm (the camera, the
-predictor's weakest class after the laptop); tighten with a better checkpoint."""
+or misplaced object fails. Measured with the shipped predictor: the camera 8.0 cm (7.5 cm with the
+one before; the camera's NOCS map is still poor), bowl, bottle and can 3-7 mm; tighten as the
+predictor improves."""
 
 
 def write_tum_rgbd(sequence_dir, out):
