@@ -4,7 +4,9 @@ Stages in order (../shared/DESIGN.md, "The two flows"): keyframes with poses and
 (the SLAM), masks and NOCS maps (the segmentation and the NOCS predictor), then the object stage
 (:mod:`mvrope.objects.fusion`: registration, association, pose graph). Each input stage can be
 replaced by the sequence's ground truth (``--oracle poses``, ``--oracle depth``, ``--oracle
-nocs``, ``--masks gt``), so the object stage is scored alone. Without ``oracle_poses`` the
+nocs``, ``--masks gt``), so the object stage is scored alone. Masks come from the sequence
+(``gt``), a folder the user's segmenter wrote, or the predictor's segmentation head
+(``predicted``); ``auto`` takes the sequence's where it has them and predicts them where not. Without ``oracle_poses`` the
 dense SLAM (:mod:`mvrope.slam`) gives the keyframes, with the scale factor ``scale`` ("depth",
 "stereo" or "imu"). Without ``oracle_nocs`` the NOCS predictor
 (:mod:`mvrope.objects.nocs_predictor`, the shipped checkpoint or ``checkpoint``) predicts each
@@ -49,8 +51,10 @@ class StageUnavailableError(ConfigError):
 @dataclass(frozen=True)
 class RunConfig:
     """oracle_poses / oracle_depth / oracle_nocs : take keyframe poses, depth (noiseless), NOCS
-    maps from the ground truth; masks : "gt" (the sequence's instance masks and labels) or a folder
-    with NNNN_mask.png and NNNN_meta.txt per frame (the sequence-folder layout); keyframe_every :
+    maps from the ground truth; masks : "auto" (the sequence's where it has them, else
+    "predicted"), "gt" (the sequence's instance masks and labels), "predicted" (the NOCS
+    checkpoint's segmentation head, cut by depth edges) or a folder with NNNN_mask.png and
+    NNNN_meta.txt per frame (the sequence-folder layout); keyframe_every :
     every N-th frame is a keyframe under oracle_poses (the SLAM chooses its own); scale : the
     SLAM's scale factor ("depth", "stereo" or "imu"); slam_profile : "accurate" or "fast"
     (mvrope.slam.slam.SLAM_PROFILES); checkpoint : the NOCS predictor's checkpoint file (None:
@@ -59,7 +63,7 @@ class RunConfig:
     oracle_poses: bool = False
     oracle_depth: bool = False
     oracle_nocs: bool = False
-    masks: str = "gt"
+    masks: str = "auto"
     keyframe_every: int = 5
     seed: int = 0
     fusion: FusionConfig = field(default_factory=FusionConfig)
@@ -100,44 +104,89 @@ def _require(value, what: str, frame: Frame, sequence: Sequence):
     return value
 
 
-class NocsStage:
-    """Where keyframes' NOCS maps come from: the sequence's ground truth (``predictor`` None) or
-    the predictor; ``seconds`` adds up the predictor's time."""
+MASK_SOURCES: tuple[str, ...] = ("auto", "gt", "predicted")
+"""RunConfig.masks values other than a folder path."""
 
-    def __init__(self, config: RunConfig):
+
+@dataclass(frozen=True)
+class FrameLabels:
+    """What the mask and NOCS stages give a keyframe: nocs (H, W, 3) in [0, 1], NaN off the
+    instances; mask (H, W) uint8 (255 = background); per instance: ids, class ids, handle
+    visibility, segmentation scores."""
+
+    nocs: np.ndarray
+    mask: np.ndarray
+    instance_ids: tuple[int, ...]
+    class_ids: tuple[int, ...]
+    handle_visible: tuple[bool, ...]
+    scores: tuple[float, ...]
+
+
+def resolve_mask_source(config: RunConfig, sequence: Sequence) -> str:
+    """The config's mask source for this sequence: "auto" becomes "gt" when the sequence's first
+    frame has an instance mask, "predicted" otherwise (logged); others are returned as they are."""
+    if config.masks != "auto":
+        return config.masks
+    has_masks = len(sequence) > 0 and sequence.frame(0).mask is not None
+    if not has_masks:
+        logger.info("%s has no instance masks: the predictor's segmentation head makes them", sequence.name)
+    return "gt" if has_masks else "predicted"
+
+
+class NocsStage:
+    """Where keyframes' masks and NOCS maps come from: masks from the sequence, a folder or the
+    predictor's segmentation head (``mask_source``); NOCS from the ground truth (``oracle_nocs``)
+    or the predictor. ``seconds`` adds up the predictor's time."""
+
+    def __init__(self, config: RunConfig, mask_source: str = "gt"):
         self.predictor = None
         self.seconds = 0.0
-        if not config.oracle_nocs:
+        self.oracle_nocs = config.oracle_nocs
+        self.mask_source = mask_source
+        self.masks = MaskFolder(mask_source) if mask_source not in MASK_SOURCES else None
+        if not config.oracle_nocs or mask_source == "predicted":
             from mvrope.objects.nocs_predictor import NocsPredictor
 
             self.predictor = NocsPredictor.load(config.checkpoint)
             logger.info("NOCS predictor: %s", self.predictor.source)
+            if mask_source == "predicted" and not self.predictor.can_segment:
+                raise InputFileError(self.predictor.source, "this checkpoint has no segmentation head, so it cannot "
+                                                            "make masks: give them with --masks DIR")
+
+    def labels(self, frame: Frame, sequence: Sequence, depth: np.ndarray) -> FrameLabels:
+        """Masks, labels and NOCS of a keyframe; ``depth`` (H, W, m) is the keyframe's (it cuts
+        predicted instances at depth edges)."""
+        shape = depth.shape
+        if self.mask_source == "predicted":
+            t0 = time.perf_counter()
+            instances, nocs = self.predictor.segment_and_predict(frame.color_rgb, depth)
+            self.seconds += time.perf_counter() - t0
+            if self.oracle_nocs:
+                nocs = np.where((instances.mask != 255)[..., None],
+                                _require(frame.nocs, "ground-truth NOCS map", frame, sequence), np.nan).astype(np.float32)
+            return FrameLabels(nocs, instances.mask, instances.instance_ids, instances.class_ids,
+                               (True,) * len(instances.instance_ids), instances.scores)
+        if self.masks is None:
+            mask = _require(frame.mask, "instance mask", frame, sequence)
+            ids = tuple(inst.inst_id for inst in frame.instances)
+            classes = tuple(inst.class_id for inst in frame.instances)
+            handles = tuple(bool(inst.handle_visible) for inst in frame.instances)
+        else:
+            mask, labels = self.masks.load(frame.index, shape)
+            ids = tuple(i for i, _ in labels)
+            classes = tuple(c for _, c in labels)
+            handles = (True,) * len(labels)  # unknown without a predictor: the full rotation is used
+        if mask.shape != tuple(shape):
+            raise InputFileError(sequence.name, f"frame {frame.index}: mask {mask.shape} and depth {tuple(shape)} differ in size")
+        return FrameLabels(self.nocs(frame, sequence, mask, ids, classes), mask, ids, classes, handles, (1.0,) * len(ids))
 
     def nocs(self, frame: Frame, sequence: Sequence, mask: np.ndarray, ids, classes) -> np.ndarray:
-        if self.predictor is None:
+        if self.oracle_nocs:
             return _require(frame.nocs, "ground-truth NOCS map", frame, sequence)
         t0 = time.perf_counter()
         nocs = self.predictor.predict(frame.color_rgb, mask, ids, classes)
         self.seconds += time.perf_counter() - t0
         return nocs
-
-
-def _frame_labels(frame: Frame, sequence: Sequence, masks: "MaskFolder | None", shape, stage: NocsStage):
-    """(nocs, mask, instance ids, class ids, handle visibility) of a frame: labels from its ground
-    truth or the mask folder, NOCS from ``stage``."""
-    if masks is None:
-        mask = _require(frame.mask, "instance mask", frame, sequence)
-        ids = tuple(inst.inst_id for inst in frame.instances)
-        classes = tuple(inst.class_id for inst in frame.instances)
-        handles = tuple(bool(inst.handle_visible) for inst in frame.instances)
-    else:
-        mask, labels = masks.load(frame.index, shape)
-        ids = tuple(i for i, _ in labels)
-        classes = tuple(c for _, c in labels)
-        handles = (True,) * len(labels)  # unknown without a predictor: the full rotation is used
-    if mask.shape != tuple(shape):
-        raise InputFileError(sequence.name, f"frame {frame.index}: mask {mask.shape} and depth {tuple(shape)} differ in size")
-    return stage.nocs(frame, sequence, mask, ids, classes), mask, ids, classes, handles
 
 
 def run_slam_stage(sequence: Sequence, config: RunConfig, progress: Callable[[int, int], None] | None = None):
@@ -156,35 +205,33 @@ def slam_keyframes(sequence: Sequence, config: RunConfig, slam,
                    stage: NocsStage | None = None) -> Iterator[tuple[Keyframe, Frame]]:
     """Keyframes from a result of :func:`run_slam_stage` (poses in the first keyframe's frame,
     metric depth, pose covariances); masks and NOCS maps as the config asks."""
-    stage = stage if stage is not None else NocsStage(config)
-    masks = None if config.masks == "gt" else MaskFolder(config.masks)
+    stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence))
     for k, skf in enumerate(slam.keyframes):
         frame = sequence.frame(skf.frame_index)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else skf.depth_m)
-        nocs, mask, ids, classes, handles = _frame_labels(frame, sequence, masks, depth.shape, stage)
+        labels = stage.labels(frame, sequence, depth)
         yield Keyframe(index=k, frame_index=skf.frame_index, timestamp_s=skf.timestamp_s,
-                       T_world_cam=skf.T_world_cam, depth_m=depth, mask=mask, nocs=nocs, instance_ids=ids,
-                       class_ids=classes, scores=(1.0,) * len(ids), handle_visible=handles,
-                       covariance_rel=skf.covariance_rel), frame
+                       T_world_cam=skf.T_world_cam, depth_m=depth, mask=labels.mask, nocs=labels.nocs,
+                       instance_ids=labels.instance_ids, class_ids=labels.class_ids, scores=labels.scores,
+                       handle_visible=labels.handle_visible, covariance_rel=skf.covariance_rel), frame
 
 
 def oracle_keyframes(sequence: Sequence, config: RunConfig,
                      stage: NocsStage | None = None) -> Iterator[tuple[Keyframe, Frame]]:
     """Keyframes built from the sequence's ground truth as the config asks (see the module docstring)."""
     check_stages_available(config)
-    stage = stage if stage is not None else NocsStage(config)
-    masks = None if config.masks == "gt" else MaskFolder(config.masks)
+    stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence))
     sigma2 = ORACLE_POSE_SIGMA ** 2
     for k, index in enumerate(keyframe_frame_indices(len(sequence), config.keyframe_every)):
         frame = sequence.frame(index)
         T_world_cam = _require(frame.T_world_cam, "ground-truth camera pose", frame, sequence)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else _require(frame.depth_m, "sensor depth", frame, sequence))
-        nocs, mask, ids, classes, handles = _frame_labels(frame, sequence, masks, depth.shape, stage)
+        labels = stage.labels(frame, sequence, depth)
         yield Keyframe(index=k, frame_index=index, timestamp_s=frame.timestamp_s, T_world_cam=T_world_cam,
-                       depth_m=depth, mask=mask, nocs=nocs, instance_ids=ids, class_ids=classes,
-                       scores=(1.0,) * len(ids), handle_visible=handles,
+                       depth_m=depth, mask=labels.mask, nocs=labels.nocs, instance_ids=labels.instance_ids,
+                       class_ids=labels.class_ids, scores=labels.scores, handle_visible=labels.handle_visible,
                        covariance_rel=None if k == 0 else np.eye(6) * sigma2), frame
 
 
@@ -193,7 +240,7 @@ def run(sequence: Sequence, config: RunConfig,
     """Run the pipeline on a sequence. ``progress(done, total)`` is called after each keyframe."""
     start = time.perf_counter()
     check_stages_available(config)
-    stage = NocsStage(config)
+    stage = NocsStage(config, resolve_mask_source(config, sequence))
     fusion = ObjectFusion(sequence.intrinsics, config.fusion, np.random.default_rng(config.seed))
     n_keyframes = len(keyframe_frame_indices(len(sequence), config.keyframe_every))
     frame_indices, timestamps, ground_truth, T_gt = [], [], [], []

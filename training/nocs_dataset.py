@@ -103,6 +103,10 @@ class TrainingView:
     grids : (N, S, S, 2) ROI sampling grids (:func:`mvrope.objects.roi_crop.roi_grids`)
     masks : (N, S, S) float32 instance mask on the grid; targets : (N, 3, S, S) float32 NOCS in [0, 1]
     class_ids : (N,) int64; symmetric : (N,) bool (symmetric about y in this view)
+    semantic : (h / 2, w / 2) int64 class per pixel at the segmentation head's resolution (0 =
+        background and distractors, 1..6 the categories; every instance, however small);
+    contour : (h / 2, w / 2) float32, 1 on an instance's pixels that touch another instance or
+        the background (the head learns to cut instances of one class apart there)
     """
 
     image: torch.Tensor
@@ -111,6 +115,25 @@ class TrainingView:
     targets: torch.Tensor
     class_ids: torch.Tensor
     symmetric: torch.Tensor
+    semantic: torch.Tensor
+    contour: torch.Tensor
+
+
+def segmentation_targets(mask: np.ndarray, classes: dict[int, int], height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(semantic (height, width) int64, contour (height, width) float32) of an instance mask at
+    the segmentation head's resolution: the mask resized by nearest neighbour; ``classes`` maps
+    instance id -> class id (0 or missing: background). A contour pixel is a foreground pixel with
+    a different instance id in its 3 x 3 neighbourhood."""
+    small = cv2.resize(mask, (width, height), interpolation=cv2.INTER_NEAREST)
+    lookup = np.zeros(256, dtype=np.int64)
+    for inst_id, class_id in classes.items():
+        if 0 < inst_id < 256:
+            lookup[inst_id] = class_id
+    semantic = lookup[small]
+    kernel = np.ones((3, 3), np.uint8)
+    edge = cv2.dilate(small, kernel) != cv2.erode(small, kernel)
+    contour = (edge & (semantic > 0)).astype(np.float32)
+    return semantic, contour
 
 
 def read_color(path: Path) -> np.ndarray:
@@ -184,7 +207,10 @@ def load_view(view: ViewFiles, config: NocsNetConfig, rng: np.random.Generator |
     nocs = read_coord_nocs(view.path("coord.png"), shape)
     handles = _handle_visibility(view)
     rois = []
-    for row in read_nocs_meta(view.path("meta.txt")):
+    meta = read_nocs_meta(view.path("meta.txt"))
+    semantic, contour = segmentation_targets(mask, {row.inst_id: row.class_id for row in meta},
+                                             config.input_height // 2, config.input_width // 2)
+    for row in meta:
         if row.class_id == 0:
             continue
         inst = mask == row.inst_id
@@ -216,7 +242,8 @@ def load_view(view: ViewFiles, config: NocsNetConfig, rng: np.random.Generator |
         masks=torch.from_numpy(np.asarray(masks, dtype=np.float32).reshape(n, s, s)),
         targets=torch.from_numpy(np.asarray(targets, dtype=np.float32).reshape(n, 3, s, s)),
         class_ids=torch.tensor(class_ids, dtype=torch.long),
-        symmetric=torch.tensor(symmetric, dtype=torch.bool))
+        symmetric=torch.tensor(symmetric, dtype=torch.bool),
+        semantic=torch.from_numpy(semantic), contour=torch.from_numpy(contour))
 
 
 def view_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
@@ -277,7 +304,8 @@ def check_view_sizes(views: list[ViewFiles], progress=None) -> None:
 @dataclass(frozen=True)
 class Batch:
     """Views stacked for the network: images (B, 3, h, w); per ROI: grids, batch_index, masks
-    (N, 1, S, S) for the network and (N, S, S) for the loss, targets, class_ids, symmetric."""
+    (N, 1, S, S) for the network and (N, S, S) for the loss, targets, class_ids, symmetric; per
+    view: semantic (B, h / 2, w / 2) and contour (B, h / 2, w / 2) segmentation targets."""
 
     images: torch.Tensor
     grids: torch.Tensor
@@ -286,6 +314,8 @@ class Batch:
     targets: torch.Tensor
     class_ids: torch.Tensor
     symmetric: torch.Tensor
+    semantic: torch.Tensor
+    contour: torch.Tensor
 
     def to(self, device) -> "Batch":
         return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
@@ -303,4 +333,6 @@ def collate(views: list) -> "Batch | UnreadableView":
         masks=torch.cat([v.masks for v in views]),
         targets=torch.cat([v.targets for v in views]),
         class_ids=torch.cat([v.class_ids for v in views]),
-        symmetric=torch.cat([v.symmetric for v in views]))
+        symmetric=torch.cat([v.symmetric for v in views]),
+        semantic=torch.stack([v.semantic for v in views]),
+        contour=torch.stack([v.contour for v in views]))

@@ -24,6 +24,7 @@ from mvrope.io.nocs_results import NocsResult, read_pickle_dict
 from mvrope.io.readers.nocs_dataset import read_nocs_mask, read_nocs_meta
 from mvrope.io.sequence_folder import read_depth_png_m
 from mvrope.objects.fusion import FusionConfig, observe_keyframe
+from mvrope.objects.instance_segmenter import InstanceSegmentation
 from mvrope.objects.nocs_predictor import NocsPredictor
 from mvrope.types import Intrinsics, Keyframe
 from training.nocs_dataset import ViewFiles, read_color, read_coord_nocs, find_views
@@ -47,12 +48,15 @@ class ViewScoreInput:
 
     result: NocsResult
     predict_s: float
+    segmentation: "InstanceSegmentation | None" = None
 
 
 def score_view(view: ViewFiles, predictor: NocsPredictor | None, rng: np.random.Generator,
-               fusion: FusionConfig = FusionConfig()) -> ViewScoreInput:
+               fusion: FusionConfig = FusionConfig(), segment: bool = False) -> ViewScoreInput:
     """One view's NOCS result; ``predictor`` None uses the view's ground-truth NOCS map (the
-    registration's own ceiling)."""
+    registration's own ceiling). ``segment``: the predictor's segmentation head gives the masks
+    and classes (cut by the view's depth edges) instead of the ground truth, and its scores rank
+    the predictions."""
     color = read_color(view.path("color.png"))
     h, w = color.shape[:2]
     mask = read_nocs_mask(view.path("mask.png"))
@@ -63,16 +67,22 @@ def score_view(view: ViewFiles, predictor: NocsPredictor | None, rng: np.random.
     ids, classes = tuple(r.inst_id for r in rows), tuple(r.class_id for r in rows)
     gt_ids = [int(i) for i in np.asarray(gt["inst_ids"]).reshape(-1)]
     handle = {i: bool(v) for i, v in zip(gt_ids, np.asarray(gt["gt_handle_visibility"]).reshape(-1))}
+    handles = tuple(handle.get(i, True) for i in ids)
+    scores = (1.0,) * len(ids)
+    segmentation = None
     t0 = time.perf_counter()
-    if predictor is None:
+    if segment:
+        segmentation, nocs = predictor.segment_and_predict(color, depth)
+        mask, ids, classes = segmentation.mask, segmentation.instance_ids, segmentation.class_ids
+        scores, handles = segmentation.scores, (True,) * len(ids)
+    elif predictor is None:
         nocs = read_coord_nocs(view.path("coord.png"), (h, w))
         nocs[mask == 255] = np.nan
     else:
         nocs = predictor.predict(color, mask, ids, classes)
     predict_s = time.perf_counter() - t0
     keyframe = Keyframe(index=0, frame_index=0, timestamp_s=0.0, T_world_cam=np.eye(4), depth_m=depth, mask=mask,
-                        nocs=nocs, instance_ids=ids, class_ids=classes, scores=(1.0,) * len(ids),
-                        handle_visible=tuple(handle.get(i, True) for i in ids))
+                        nocs=nocs, instance_ids=ids, class_ids=classes, scores=scores, handle_visible=handles)
     posed = [o for o in observe_keyframe(keyframe, intrinsics, fusion, rng) if o.T_cam_obj_sim3 is not None]
     pred_RTs = np.array([o.T_cam_obj_sim3 for o in posed], dtype=np.float64).reshape(-1, 4, 4)
     pred_RTs[:, 3] = [0.0, 0.0, 0.0, 1.0]
@@ -81,8 +91,8 @@ def score_view(view: ViewFiles, predictor: NocsPredictor | None, rng: np.random.
         gt_scales=np.asarray(gt["gt_scales"]), gt_handle_visibility=np.asarray(gt["gt_handle_visibility"]),
         pred_class_ids=np.array([o.class_id for o in posed], dtype=np.int64), pred_RTs=pred_RTs,
         pred_scales=np.array([o.nocs_extents for o in posed], dtype=np.float64).reshape(-1, 3),
-        pred_scores=np.ones(len(posed)))
-    return ViewScoreInput(result, predict_s)
+        pred_scores=np.array([o.score for o in posed], dtype=np.float64))
+    return ViewScoreInput(result, predict_s, segmentation)
 
 
 def single_view_scores(checkpoint: str | Path | None, test_dir: str | Path, max_views: int | None = None,

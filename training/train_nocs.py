@@ -23,6 +23,7 @@ from typing import Callable
 
 import numpy as np
 import torch
+from torch.nn import functional as F
 
 from mvrope.errors import ConfigError, InputFileError
 from mvrope.io.atomic import write_output_file
@@ -57,12 +58,15 @@ class TrainConfig:
     val_views: int = 200
     workers: int = 1
     seed: int = 0
+    segmentation_weight: float = 1.0
     net: NocsNetConfig = field(default_factory=NocsNetConfig)
 
     def __post_init__(self):
         for name in ("steps", "batch_size", "val_every", "checkpoint_every", "val_views"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.segmentation_weight >= 0:
+            raise ConfigError(f"segmentation_weight must be >= 0, got {self.segmentation_weight}")
         if not self.lr > 0:
             raise ConfigError(f"lr must be positive, got {self.lr}")
         if self.workers < 0 or self.seed < 0:
@@ -120,35 +124,82 @@ def per_instance_loss(net: NocsNet, output: torch.Tensor, batch: Batch) -> torch
     return symmetric_l1_loss(output, batch.targets, batch.masks, batch.symmetric)
 
 
+CONTOUR_POS_WEIGHT = 3.0
+"""Weight of contour pixels in the contour BCE (they are about 1 in 8 of the foreground pixels at
+the head's resolution; without it the head under-predicts contours and touching instances merge)."""
+
+
+def segmentation_loss(logits: torch.Tensor, batch: Batch) -> torch.Tensor:
+    """Scalar: per-pixel class cross-entropy plus contour BCE, means over the batch's pixels.
+    logits : (B, SEGMENTATION_OUTPUTS, h, w) from the segmentation head."""
+    classes = F.cross_entropy(logits[:, :-1], batch.semantic)
+    pos_weight = torch.tensor(CONTOUR_POS_WEIGHT, device=logits.device)
+    contour = F.binary_cross_entropy_with_logits(logits[:, -1], batch.contour, pos_weight=pos_weight)
+    return classes + contour
+
+
 def predicted_nocs(net: NocsNet, output: torch.Tensor) -> torch.Tensor:
     """(N, 3, S, S) NOCS in [0, 1] from the network's output."""
     return decode_bins(output) if net.config.n_bins else output
 
 
-def _forward(net: NocsNet, batch: Batch) -> torch.Tensor:
-    return net(batch.images, batch.grids, batch.batch_index, batch.masks.unsqueeze(1), batch.class_ids)
+def _forward_all(net: NocsNet, batch: Batch) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """(NOCS output or None when the batch has no ROI, segmentation logits or None when the
+    network has no segmentation head), from one encoder pass."""
+    if net.config.segmentation_channels:
+        features, segmentation = net.features_and_segmentation(batch.images)
+    else:
+        features, segmentation = net.features(batch.images), None
+    output = None
+    if batch.class_ids.numel():
+        output = net.heads_forward(features, batch.grids, batch.batch_index, batch.masks.unsqueeze(1), batch.class_ids)
+    return output, segmentation
+
+
+def segmentation_iou(logits: torch.Tensor, semantic: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(intersection, union) pixel counts (1 + len(CATEGORIES),) of the argmax class map: entry 0
+    is the foreground (any category against background), then one per category."""
+    predicted = logits[:, :-1].argmax(1)
+    inter = torch.zeros(1 + len(CATEGORIES), dtype=torch.float64)
+    union = torch.zeros(1 + len(CATEGORIES), dtype=torch.float64)
+    for c in range(len(CATEGORIES) + 1):
+        p, t = (predicted > 0, semantic > 0) if c == 0 else (predicted == c, semantic == c)
+        inter[c] = float((p & t).sum())
+        union[c] = float((p | t).sum())
+    return inter, union
 
 
 @torch.no_grad()
 def validate(net: NocsNet, loader, device) -> dict:
     """Mean symmetry-aware L1 error of the predicted NOCS (NOCS units: fractions of the box
-    diagonal) over the validation ROIs, overall and per category."""
+    diagonal) over the validation ROIs, overall and per category; with a segmentation head also
+    its mean class IoU over the categories present ("seg_miou") and foreground IoU ("seg_fg_iou")."""
     net.eval()
     errors, classes = [], []
+    inter = union = torch.zeros(1 + len(CATEGORIES), dtype=torch.float64)
     for batch in loader:
         if isinstance(batch, UnreadableView):
             raise InputFileError(batch.path, batch.problem)
         batch = batch.to(device)
-        if batch.class_ids.numel() == 0:
+        output, segmentation = _forward_all(net, batch)
+        if segmentation is not None:
+            i, u = segmentation_iou(segmentation.cpu(), batch.semantic.cpu())
+            inter, union = inter + i, union + u
+        if output is None:
             continue
-        nocs = predicted_nocs(net, _forward(net, batch))
+        nocs = predicted_nocs(net, output)
         errors.append(symmetric_l1_loss(nocs, batch.targets, batch.masks, batch.symmetric).cpu())
         classes.append(batch.class_ids.cpu())
     net.train()
+    out = {}
+    if net.config.segmentation_channels and bool((union[1:] > 0).any()):
+        seen = union[1:] > 0
+        out["seg_miou"] = float((inter[1:][seen] / union[1:][seen]).mean())
+        out["seg_fg_iou"] = float(inter[0] / union[0])
     if not errors:
-        return {"l1": float("nan")}
+        return {"l1": float("nan"), **out}
     err, cls = torch.cat(errors), torch.cat(classes)
-    out = {"l1": float(err.mean())}
+    out = {"l1": float(err.mean()), **out}
     for c, name in enumerate(CATEGORIES, start=1):
         if (cls == c).any():
             out[f"l1_{name}"] = float(err[cls == c].mean())
@@ -213,6 +264,22 @@ def _loader(dataset, batch_sampler, workers: int):
                                        worker_init_fn=_quiet_worker if workers else None)
 
 
+def _network_from_init(source: Checkpoint, path, segmentation_channels: int) -> NocsNet:
+    """The network of ``source`` with its weights; when it has no segmentation head and
+    ``segmentation_channels`` > 0, one is added, freshly initialised (all else loads strictly)."""
+    if source.net.segmentation_channels or not segmentation_channels:
+        return build_network(source, path)
+    net = NocsNet(dataclasses.replace(source.net, segmentation_channels=segmentation_channels))
+    try:
+        missing, unexpected = net.load_state_dict(source.weights, strict=False)
+    except RuntimeError as exc:
+        raise InputFileError(path, f"weights do not fit the network config ({' '.join(str(exc).split())[:200]})") from None
+    if unexpected or any(not k.startswith("segmentation.") for k in missing):
+        raise InputFileError(path, f"weights do not fit the network config (missing {missing[:3]}, unexpected {unexpected[:3]})")
+    log.info("added a segmentation head (%d channels) to the network of %s", segmentation_channels, path)
+    return net
+
+
 def train(data_dirs: list[str | Path], out: str | Path, config: TrainConfig, resume: bool = False,
           init: str | Path | None = None, progress: ProgressCallback | None = None,
           max_steps_this_run: int | None = None) -> TrainSummary:
@@ -236,8 +303,8 @@ def train(data_dirs: list[str | Path], out: str | Path, config: TrainConfig, res
     torch.manual_seed(config.seed)
     if init is not None:  # fine-tuning keeps the network of the checkpoint it starts from
         source = load_checkpoint(init)
-        config = dataclasses.replace(config, net=source.net)
-        net = build_network(source, init)
+        net = _network_from_init(source, init, config.net.segmentation_channels)
+        config = dataclasses.replace(config, net=net.config)
     elif state is not None:
         net = build_network(stored, out)
     else:
@@ -280,10 +347,13 @@ def train(data_dirs: list[str | Path], out: str | Path, config: TrainConfig, res
         for group in optimiser.param_groups:
             group["lr"] = learning_rate(config, step)
         batch = batch.to(device)
-        if batch.class_ids.numel() == 0:
+        output, segmentation = _forward_all(net, batch)
+        if output is None and segmentation is None:
             step += 1
             continue
-        loss = per_instance_loss(net, _forward(net, batch), batch).mean()
+        loss = per_instance_loss(net, output, batch).mean() if output is not None else 0.0
+        if segmentation is not None:
+            loss = loss + config.segmentation_weight * segmentation_loss(segmentation, batch)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
@@ -296,7 +366,9 @@ def train(data_dirs: list[str | Path], out: str | Path, config: TrainConfig, res
             scores = validate(net, val_loader, device)
             last_val = {"step": step, **{f"val_{k}": v for k, v in scores.items()}}
             history.append(last_val)
-            log.info("step %d: loss %.4f, validation L1 %.4f", step, loss_ema, scores["l1"])
+            log.info("step %d: loss %.4f, validation L1 %.4f%s", step, loss_ema, scores["l1"],
+                     f", segmentation mIoU {scores['seg_miou']:.3f} (foreground IoU {scores['seg_fg_iou']:.3f})"
+                     if "seg_miou" in scores else "")
         if step % config.checkpoint_every == 0 or step == stop:
             save()
         if progress is not None:

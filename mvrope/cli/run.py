@@ -29,8 +29,10 @@ def register(sub) -> None:
     p.add_argument("--scale", choices=("depth", "stereo", "imu"), default="depth",
                    help="the SLAM's metric scale source: depth (sensor depth), stereo (right images) or "
                         "imu (imu.csv with monocular colour)")
-    p.add_argument("--masks", default="gt", metavar="gt|DIR",
-                   help="instance masks: gt (the sequence's) or a folder of NNNN_mask.png + NNNN_meta.txt")
+    p.add_argument("--masks", default="auto", metavar="auto|gt|predicted|DIR",
+                   help="instance masks: gt (the sequence's), predicted (the checkpoint's segmentation head), "
+                        "a folder of NNNN_mask.png + NNNN_meta.txt, or auto (default: the sequence's where it "
+                        "has them, else predicted)")
     p.add_argument("--keyframe-every", type=int, default=5, metavar="N", help="with --oracle poses, every N-th frame is a keyframe (5); "
                         "the SLAM picks its own keyframes by flow magnitude")
     p.add_argument("--slam-profile", choices=("accurate", "fast"), default="accurate",

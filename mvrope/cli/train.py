@@ -35,6 +35,11 @@ def register(subparsers) -> None:
     p.add_argument("--base-channels", type=int, default=16, help="encoder width (16)")
     p.add_argument("--head-channels", type=int, default=32, help="head width (32)")
     p.add_argument("--bins", type=int, default=32, help="bins per coordinate; 0 = regression (32)")
+    p.add_argument("--segmentation-channels", type=int, default=24,
+                   help="width of the instance-segmentation head, 0 = none (24); with --init, a head is added "
+                        "to a checkpoint that has none")
+    p.add_argument("--segmentation-weight", type=float, default=1.0,
+                   help="weight of the segmentation loss beside the NOCS loss (1.0)")
     p.add_argument("--max-steps-this-run", type=int, metavar="N", help="stop after N steps (resume later)")
     p.set_defaults(func=run)
 
@@ -56,12 +61,13 @@ def run(args: argparse.Namespace) -> int:
     h, w = _input_size(args.input)
     try:
         net = NocsNetConfig(input_height=h, input_width=w, base_channels=args.base_channels,
-                            head_channels=args.head_channels, n_bins=args.bins)
+                            head_channels=args.head_channels, n_bins=args.bins,
+                            segmentation_channels=args.segmentation_channels)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                          workers=args.workers, val_every=args.val_every, checkpoint_every=args.checkpoint_every,
-                         net=net)
+                         segmentation_weight=args.segmentation_weight, net=net)
     bars = []
 
     def progress(step, total, loss, val_l1):

@@ -30,7 +30,9 @@ class NocsNetConfig:
     base_channels : width of the encoder's first level (doubled at each of 4 down-samplings);
     head_channels : width of the x, y, z heads; roi_size : ROI crop side (px of the crop);
     n_bins : 0 = regression, else bins per coordinate; mask_channel : give the heads the instance's
-    cropped mask as one more input channel (tells the instance apart from others in its box)."""
+    cropped mask as one more input channel (tells the instance apart from others in its box);
+    segmentation_channels : width of the instance-segmentation head (0 = none; see
+    :class:`SegmentationHead`)."""
 
     input_height: int = 240
     input_width: int = 320
@@ -39,6 +41,7 @@ class NocsNetConfig:
     roi_size: int = 32
     n_bins: int = 32
     mask_channel: bool = True
+    segmentation_channels: int = 0
 
     def __post_init__(self):
         if self.input_height % 16 or self.input_width % 16:
@@ -46,6 +49,8 @@ class NocsNetConfig:
         for name in ("base_channels", "head_channels", "roi_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        if self.segmentation_channels < 0:
+            raise ValueError(f"segmentation_channels must be >= 0, got {self.segmentation_channels}")
         if self.n_bins < 0 or self.n_bins == 1:
             raise ValueError(f"n_bins must be 0 (regression) or >= 2, got {self.n_bins}")
 
@@ -106,10 +111,14 @@ class UNetEncoder(nn.Module):
         self.up1, self.up2 = Up(c[4], c[3]), Up(c[3], c[2])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_with_skip(x)[0]
+
+    def forward_with_skip(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(features at 1/4, the 1/2-resolution level (B, 2 * base, H / 2, W / 2))."""
         x2 = self.down1(self.inc(x))
         x3 = self.down2(x2)
         x4 = self.down3(x3)
-        return self.up2(self.up1(self.down4(x4), x4), x3)
+        return self.up2(self.up1(self.down4(x4), x4), x3), x2
 
 
 class CoordinateHead(nn.Sequential):
@@ -123,6 +132,29 @@ class CoordinateHead(nn.Sequential):
                        nn.BatchNorm2d(width), nn.ReLU(inplace=True)]
         layers.append(nn.Conv2d(width, n_categories * n_out, 1))
         super().__init__(*layers)
+
+
+SEGMENTATION_OUTPUTS = 1 + len(CATEGORIES) + 1
+"""Channels of the segmentation head: background and the six categories (softmax), then one
+instance-contour logit (sigmoid)."""
+
+
+class SegmentationHead(nn.Module):
+    """Per-pixel class and instance contour at 1/2 of the network input (1/4 of a 640 x 480 image).
+
+    One up-sampling block of the U-Net (the first of the two the NOCS path drops): the 1/4 features
+    transposed-convolved to 1/2, joined with the encoder's 1/2 level, a DoubleConv, a 1x1 to
+    :data:`SEGMENTATION_OUTPUTS` channels. Instances are the connected regions of one class once the
+    contour pixels are taken out (:mod:`mvrope.objects.instance_segmenter`)."""
+
+    def __init__(self, c_features: int, c_skip: int, width: int):
+        super().__init__()
+        self.up = nn.ConvTranspose2d(c_features, width, kernel_size=2, stride=2)
+        self.conv = DoubleConv(width + c_skip, width)
+        self.out = nn.Conv2d(width, SEGMENTATION_OUTPUTS, 1)
+
+    def forward(self, features: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        return self.out(self.conv(torch.cat([skip, self.up(features)], dim=1)))
 
 
 IMAGE_MEAN = (0.485, 0.456, 0.406)
@@ -149,11 +181,22 @@ class NocsNet(nn.Module):
         c_in = config.feature_channels + int(config.mask_channel)
         n_out = max(config.n_bins, 1)
         self.heads = nn.ModuleList([CoordinateHead(c_in, config.head_channels, n_out) for _ in range(3)])
+        if config.segmentation_channels:
+            self.segmentation = SegmentationHead(config.feature_channels, 2 * config.base_channels,
+                                                 config.segmentation_channels)
         self.register_buffer("mean", torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGE_STD).view(1, 3, 1, 1), persistent=False)
 
     def features(self, image: torch.Tensor) -> torch.Tensor:
         return self.encoder((image - self.mean) / self.std)
+
+    def features_and_segmentation(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(features (B, C, H / 4, W / 4), segmentation logits (B, SEGMENTATION_OUTPUTS, H / 2, W / 2))
+        from one encoder pass; the network must have a segmentation head."""
+        if not self.config.segmentation_channels:
+            raise ValueError("this network has no segmentation head (segmentation_channels = 0)")
+        features, skip = self.encoder.forward_with_skip((image - self.mean) / self.std)
+        return features, self.segmentation(features, skip)
 
     def heads_forward(self, features: torch.Tensor, grids: torch.Tensor, batch_index: torch.Tensor,
                       roi_masks: torch.Tensor, class_ids: torch.Tensor) -> torch.Tensor:

@@ -381,3 +381,81 @@ def test_mvrope_run_with_a_checkpoint_writes_every_output_and_times_the_predicto
                                                "report.png"}
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["timings_s"]["nocs"] > 0 and metrics["config"]["checkpoint"] == str(random_checkpoint)
+
+
+@pytest.fixture(scope="module")
+def everything_is_a_can_checkpoint(tmp_path_factory):
+    """A small predictor whose segmentation head says "can" at every pixel and "no contour" (its
+    output layer zeroed, with biases +10 and -10): the instances are then exactly the regions the
+    depth edges cut out, which the plumbing test recomputes."""
+    import torch
+
+    from mvrope.objects.nocs_checkpoint import Checkpoint, save_checkpoint
+    from mvrope.objects.nocs_net import NocsNet, NocsNetConfig
+
+    torch.manual_seed(0)
+    config = NocsNetConfig(input_height=48, input_width=64, base_channels=4, head_channels=8, segmentation_channels=4)
+    net = NocsNet(config)
+    with torch.no_grad():
+        net.segmentation.out.weight.zero_()
+        net.segmentation.out.bias.zero_()
+        net.segmentation.out.bias[CATEGORIES.index("can") + 1] = 10.0
+        net.segmentation.out.bias[-1] = -10.0
+    path = tmp_path_factory.mktemp("ckpt-seg") / "cans.pt"
+    save_checkpoint(path, Checkpoint(net=config, weights=net.state_dict(), info={}))
+    return path
+
+
+def test_predicted_masks_are_the_segmenters_and_the_nocs_oracle_fills_them(sequence_path, everything_is_a_can_checkpoint):
+    from mvrope.io.readers import read_sequence
+    from mvrope.objects.instance_segmenter import instances_from_maps
+
+    seq = read_sequence(sequence_path)
+    config = RunConfig(oracle_poses=True, oracle_depth=True, oracle_nocs=True, masks="predicted", keyframe_every=3,
+                       checkpoint=str(everything_is_a_can_checkpoint))
+    can = CATEGORIES.index("can") + 1
+    probs = np.zeros((1 + len(CATEGORIES), *seq.frame(0).depth_gt_m.shape))
+    probs[can] = 1.0
+    n_instances = []
+    for keyframe, frame in oracle_keyframes(seq, config):
+        expected = instances_from_maps(probs, np.zeros(probs.shape[1:]), frame.depth_gt_m)
+        np.testing.assert_array_equal(keyframe.mask, expected.mask)
+        assert keyframe.class_ids == (can,) * len(expected.instance_ids) == expected.class_ids
+        assert keyframe.instance_ids == expected.instance_ids
+        np.testing.assert_allclose(keyframe.scores, np.exp(10) / (np.exp(10) + 6), rtol=1e-6)  # softmax: +10 among 6 zeros
+        on = keyframe.mask != BACKGROUND_ID
+        np.testing.assert_array_equal(keyframe.nocs[on], frame.nocs[on])  # the oracle's NOCS where it has them
+        assert np.isnan(keyframe.nocs[~on]).all()
+        n_instances.append(len(keyframe.instance_ids))
+    assert max(n_instances) >= 2  # the depth edges do cut the scene apart
+
+
+def test_predicted_masks_need_a_checkpoint_with_a_segmentation_head(sequence_path, random_checkpoint, tmp_path, capsys):
+    out = tmp_path / "out"
+    capsys.readouterr()
+    code = mvrope_main(["run", str(sequence_path), "--out", str(out), "--oracle", "poses", "--masks", "predicted",
+                        "--checkpoint", str(random_checkpoint), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert str(random_checkpoint) in err and "no segmentation head" in err and "--masks DIR" in err
+    assert not out.exists()
+
+
+def test_auto_masks_take_the_sequences_and_predict_them_where_there_are_none(sequence_path):
+    from mvrope.io.readers import read_sequence
+    from mvrope.pipeline import resolve_mask_source
+
+    seq = read_sequence(sequence_path)
+    assert resolve_mask_source(RunConfig(), seq) == "gt"
+    assert resolve_mask_source(RunConfig(masks="predicted"), seq) == "predicted"
+
+    class NoMasks:
+        name = "recording"
+
+        def __len__(self):
+            return len(seq)
+
+        def frame(self, index):
+            return dataclasses.replace(seq.frame(index), mask=None)
+
+    assert resolve_mask_source(RunConfig(), NoMasks()) == "predicted"

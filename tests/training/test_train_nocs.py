@@ -156,3 +156,34 @@ def test_shipped_form_is_smaller_and_resumes(data, tmp_path):
     shutil.copy(tmp_path / "shipped.pt", tmp_path / "resumed.pt")
     resumed = train([data], tmp_path / "resumed.pt", dataclasses.replace(short, steps=6), resume=True)
     assert resumed.steps == 6
+
+
+TINY_SEG = dataclasses.replace(TINY, net=dataclasses.replace(TINY_NET, segmentation_channels=8))
+SEG_FG_IOU_BOUND = 0.3
+"""Foreground IoU of the segmentation head on the held-out folder after the tiny run (300 steps,
+two training folders at 40 x 32): at the start the head puts every pixel in one class (IoU 0, or
+0.17 if that class is a category: the foreground's share of the pixels); measured 0.17 -> 0.42. The
+class IoU is not asserted: two folders of 3-4 objects do not teach categories that carry over to
+the held-out folder's new shapes (it measured 0); benchmarks/bench_segmenter.py scores that."""
+
+
+def test_tiny_run_with_a_segmentation_head_learns_foreground_and_nocs(data, tmp_path):
+    before = train([data], tmp_path / "start.pt", dataclasses.replace(TINY_SEG, steps=1, val_every=1, lr=1e-9))
+    summary = train([data], tmp_path / "ckpt.pt", TINY_SEG)
+    print(f"loss {summary.loss:.3f}, validation L1 {before.val['val_l1']:.4f} -> {summary.val['val_l1']:.4f}, "
+          f"foreground IoU {before.val['val_seg_fg_iou']:.3f} -> {summary.val['val_seg_fg_iou']:.3f}")
+    assert summary.val["val_seg_fg_iou"] > SEG_FG_IOU_BOUND > before.val["val_seg_fg_iou"]
+    assert summary.val["val_l1"] < VAL_DROP * before.val["val_l1"]
+    assert 0 <= summary.val["val_seg_miou"] <= 1
+
+
+def test_fine_tuning_adds_a_segmentation_head_to_a_checkpoint_without_one(data, tmp_path):
+    short = dataclasses.replace(TINY, steps=2, val_every=2, checkpoint_every=2)
+    train([data], tmp_path / "base.pt", short)
+    train([data], tmp_path / "tuned.pt", dataclasses.replace(TINY_SEG, steps=1, val_every=1, lr=1e-12),
+          init=tmp_path / "base.pt")
+    base, out = load_checkpoint(tmp_path / "base.pt"), load_checkpoint(tmp_path / "tuned.pt")
+    assert base.net.segmentation_channels == 0 and out.net.segmentation_channels == 8
+    assert set(out.weights) - set(base.weights) and all(k.startswith("segmentation.") for k in set(out.weights) - set(base.weights))
+    for key in ("encoder.inc.0.weight", "heads.2.0.weight"):
+        torch.testing.assert_close(out.weights[key], base.weights[key], atol=1e-8, rtol=0)
