@@ -1,6 +1,10 @@
 """Instance masks written by the user's own segmenter: a folder with ``NNNN_mask.png`` (uint8,
 255 = background, else the instance id) and ``NNNN_meta.txt`` ("<inst_id> <class_id> [<name>]")
-per frame, as the sequence-folder layout writes them (``mvrope run --masks DIR``)."""
+per frame, as the sequence-folder layout writes them (``mvrope run --masks DIR``).
+
+The masks are pixel-aligned with the frames as the reader loads them, which ``Sequence.intrinsics``
+describes: for EuRoC, the undistorted and (with a stereo pair) rectified images, not the files as
+recorded (mvrope.io.readers.euroc)."""
 
 from __future__ import annotations
 

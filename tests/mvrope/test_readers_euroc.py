@@ -83,7 +83,8 @@ def body_pose(t_ns):
     return T
 
 
-def write_mav0(root, n_frames=5, images=None):
+def write_mav0(root, n_frames=5, images=None, right_images=None):
+    """The mav0 folder; cam1 records 255 - cam0's image unless right_images are given, and drops frame 3."""
     mav = root / "mav0"
     for cam, T_BS, K, D, comment in (("cam0", CAM0_T_BS, CAM0_K, CAM0_D, "VI-Sensor cam0 (MT9M034)"),
                                      ("cam1", CAM1_T_BS, CAM1_K, CAM1_D, "VI-Sensor cam1 (MT9M034)")):
@@ -97,7 +98,7 @@ def write_mav0(root, n_frames=5, images=None):
         cv2.imwrite(str(mav / "cam0" / "data" / f"{ns}.png"), image)
         lines0.append(f"{ns},{ns}.png")
         if k != 3:  # cam1 dropped one image
-            cv2.imwrite(str(mav / "cam1" / "data" / f"{ns}.png"), 255 - image)
+            cv2.imwrite(str(mav / "cam1" / "data" / f"{ns}.png"), 255 - image if right_images is None else right_images[k])
             lines1.append(f"{ns},{ns}.png")
     (mav / "cam0" / "data.csv").write_text("\n".join(lines0) + "\n")
     (mav / "cam1" / "data.csv").write_text("\n".join(lines1) + "\n")
@@ -138,10 +139,18 @@ def test_calibration_extrinsics_and_timestamps_come_from_the_asl_files(euroc):
     assert seq.meta["distortion"]["coefficients"] == list(CAM0_D)
     assert np.array_equal(seq.meta["timestamps_ns"], T0_NS + FRAME_NS * np.arange(5))
     assert np.allclose(seq.timestamps_s, (T0_NS + FRAME_NS * np.arange(5)) * 1e-9, rtol=0, atol=1e-6)
-    # T_left_right maps right-camera points to the left camera: the right camera sits ~11 cm to the +x.
-    assert np.allclose(seq.T_left_right, np.linalg.inv(T_BS(CAM0_T_BS)) @ T_BS(CAM1_T_BS))
-    assert abs(seq.T_left_right[0, 3] - 0.110) < BASELINE_TOL_M and abs(seq.T_left_right[1, 3]) < 0.01
-    assert np.allclose(seq.T_cam_imu @ T_BS(CAM0_T_BS), np.eye(4))  # imu0 is the body frame
+    # T_left_right maps right-camera points to the left camera: as recorded, the right camera sits
+    # ~11 cm to the +x, turned 0.8 deg about x; rectified (the default), a pure x translation of the
+    # same length, with R1 and R2 turning each camera onto the rectified pair
+    raw = read_euroc(root, undistort=False).T_left_right
+    assert np.allclose(raw, np.linalg.inv(T_BS(CAM0_T_BS)) @ T_BS(CAM1_T_BS))
+    assert abs(raw[0, 3] - 0.110) < BASELINE_TOL_M and abs(raw[1, 3]) < 0.01
+    rectified = np.eye(4)
+    rectified[0, 3] = np.linalg.norm(raw[:3, 3])
+    assert np.allclose(seq.T_left_right, rectified, rtol=0, atol=1e-12)
+    R1, R2 = _block(seq.meta["R_rect_cam0"]), _block(seq.meta["R_rect_cam1"])
+    assert np.allclose(R1 @ raw @ R2.T, rectified, rtol=0, atol=1e-12)
+    assert np.allclose(seq.T_cam_imu @ T_BS(CAM0_T_BS), R1)  # imu0 is the body frame; the left camera turned by R1
     assert np.allclose(seq.imu.accel_m_s2[:, 0], 8.1476917083333333) and len(seq.imu.timestamps_s) == 8
     assert np.allclose(seq.imu.timestamps_s[1], T0_NS * 1e-9, rtol=0, atol=1e-6)
     # imu0/sensor.yaml's noise model reaches the SLAM's IMU factor
@@ -151,9 +160,16 @@ def test_calibration_extrinsics_and_timestamps_come_from_the_asl_files(euroc):
             noise.accel_random_walk) == (1.6968e-04, 1.9393e-05, 2.0e-3, 3.0e-3)
 
 
+def _block(R):
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
+
+
 def test_camera_poses_are_the_body_ground_truth_times_the_camera_extrinsic(euroc):
     root, _ = euroc
-    seq = read_euroc(root)
+    seq = read_euroc(root, undistort=False)
+    assert np.allclose(read_euroc(root).T_world_cam[1:], seq.T_world_cam[1:] @ _block(read_euroc(root).meta["R_rect_cam0"]).T)
     valid = seq.meta["T_world_cam_valid"]
     assert valid.tolist() == [False, True, True, True, True]  # frame 0 is 62 ms before the first state
     assert np.all(np.isnan(seq.T_world_cam[0])) and seq.frame(0).T_world_cam is None
@@ -200,9 +216,43 @@ def test_undistortion_moves_a_point_to_its_pinhole_projection(tmp_path):
     blob = 250 * np.exp(-((u - distorted[0]) ** 2 + (v - distorted[1]) ** 2) / (2 * 1.5 ** 2))
     write_mav0(tmp_path / "seq", images=[np.round(blob).astype(np.uint8)] * 3)
     raw = read_euroc(tmp_path / "seq", undistort=False).frame(0).color_rgb
-    undistorted = read_euroc(tmp_path / "seq").frame(0).color_rgb
     assert np.linalg.norm(_blob_centroid(raw) - distorted) < BLOB_TOL_PX
-    assert np.linalg.norm(_blob_centroid(undistorted) - pinhole) < BLOB_TOL_PX
+    mono = read_euroc(tmp_path / "seq", stereo=False).frame(0).color_rgb  # no pair to rectify: onto K itself
+    assert np.linalg.norm(_blob_centroid(mono) - pinhole) < BLOB_TOL_PX
+
+
+def _project(K, D, X):
+    return cv2.projectPoints(X.reshape(1, 3), np.zeros(3), np.zeros(3), K, np.asarray(D, np.float64))[0].reshape(2)
+
+
+def _blob(center):
+    v, u = np.mgrid[:H, :W]
+    return np.round(250 * np.exp(-((u - center[0]) ** 2 + (v - center[1]) ** 2) / (2 * 1.5 ** 2))).astype(np.uint8)
+
+
+@pytest.mark.parametrize("X_cam0", [(0.5, 0.3, 2.0), (-0.9, -0.5, 1.5), (0.1, -0.05, 4.0)])
+def test_the_rectified_pair_sees_a_point_on_one_row_at_the_disparity_of_its_depth(tmp_path, X_cam0):
+    # A point seen by both recorded (distorted, unrectified, unequal-K) cameras: after loading, its
+    # images lie on one row, at u_left - u_right = f * baseline / z in the rectified left camera,
+    # where K (cam0's) projects R1 X. Measured within 0.04 px on all three (blob centroids after
+    # bilinear remaps); as recorded the two images are 13-15 px apart vertically.
+    K0 = np.array([[CAM0_K[0], 0, CAM0_K[2]], [0, CAM0_K[1], CAM0_K[3]], [0, 0, 1.0]])
+    K1 = np.array([[CAM1_K[0], 0, CAM1_K[2]], [0, CAM1_K[1], CAM1_K[3]], [0, 0, 1.0]])
+    X0 = np.array(X_cam0)
+    T_c1_c0 = np.linalg.inv(T_BS(CAM1_T_BS)) @ T_BS(CAM0_T_BS)
+    X1 = T_c1_c0[:3, :3] @ X0 + T_c1_c0[:3, 3]
+    left, right = _blob(_project(K0, CAM0_D, X0)), _blob(_project(K1, CAM1_D, X1))
+    raw_rows = _project(K0, (0, 0, 0, 0), X0)[1] - _project(K1, (0, 0, 0, 0), X1)[1]
+    assert abs(raw_rows) > 3  # as recorded, the pair is off by pixels vertically: the test means something
+    write_mav0(tmp_path / "seq", images=[left] * 3, right_images=[right] * 3)
+    seq = read_euroc(tmp_path / "seq")
+    frame = seq.frame(0)
+    (ul, vl), (ur, vr) = _blob_centroid(frame.color_rgb), _blob_centroid(frame.right_rgb)
+    X_rect = seq.meta["R_rect_cam0"] @ X0
+    expected = _project(K0, (0, 0, 0, 0), X_rect)
+    assert np.linalg.norm([ul, vl] - expected) < BLOB_TOL_PX
+    assert abs(vl - vr) < BLOB_TOL_PX
+    assert abs((ul - ur) - CAM0_K[0] * seq.T_left_right[0, 3] / X_rect[2]) < BLOB_TOL_PX
 
 
 def _replace(path, old, new):

@@ -23,10 +23,18 @@ What the reader does with the source's quirks:
   ``T_world_cam = T_world_body @ T_BS(cam0)``; frames without a pose get NaN blocks and
   ``meta["T_world_cam_valid"]`` False. The full state at its own rate is ``meta["groundtruth"]``.
 - Distortion: with ``undistort=True`` (default) images are undistorted on load (cv2.remap,
-  bilinear) onto the same pinhole K, so ``Sequence.intrinsics`` describes them exactly; with
+  bilinear) onto cam0's pinhole K, so ``Sequence.intrinsics`` describes them exactly; with
   False they stay as recorded. Either way ``meta["distortion"]`` records the coefficients and
-  what was done. The right image is undistorted onto its own K (``meta["right_intrinsics"]``),
-  not rectified.
+  what was done.
+- Stereo: the release's cameras are not rectified (MH_01's cam1 is turned 0.8 deg about x from
+  cam0, 6 px of vertical disparity, and has its own K). With ``undistort=True`` the pair is
+  rectified on load: ``cv2.stereoRectify`` gives the rotations R1, R2 that make both image planes
+  parallel to the baseline, and both images are resampled onto cam0's K, so ``T_left_right`` is a
+  pure translation along x (what the stereo scale factor needs). The left camera is then the
+  rectified one: ``T_world_cam`` and ``T_cam_imu`` include R1 (``meta["R_rect_cam0"]``, x_rect =
+  R1 x_cam0; ``meta["R_rect_cam1"]`` likewise), and masks given with ``--masks DIR`` must be in
+  the loaded (rectified) images. Without undistortion the pair stays as recorded (the stereo
+  factor then refuses it).
 - Timestamps: seconds as float64 (about 0.2 us resolution at EuRoC's epoch); the exact
   nanoseconds are ``meta["timestamps_ns"]``.
 """
@@ -135,7 +143,7 @@ def sensor_T_BS(cfg: dict, path: Path) -> np.ndarray:
 
 
 def read_camera_yaml(path: Path) -> dict:
-    """cam0/cam1 sensor.yaml -> {"intrinsics": Intrinsics, "K", "distortion" (4,), "T_BS", "model"}."""
+    """cam0/cam1 sensor.yaml -> {"intrinsics": Intrinsics, "distortion" (4,), "T_BS", "distortion_model"}."""
     cfg = read_sensor_yaml(path)
     model = cfg.get("camera_model", "pinhole")
     if model != "pinhole":
@@ -235,11 +243,13 @@ def read_groundtruth_csv(path: Path) -> dict:
 
 
 class _UndistortMaps:
-    """cv2.remap maps that undistort onto the same K, built at the first image: only once an image
-    of the calibration's size exists (a typo'd resolution would otherwise build huge maps first)."""
+    """cv2.remap maps that undistort (and, given R, rotate: rectify) an image of K onto new_K
+    (default: K), built at the first image: only once an image of the calibration's size exists
+    (a typo'd resolution would otherwise build huge maps first)."""
 
-    def __init__(self, K: np.ndarray, distortion: np.ndarray, width: int, height: int):
-        self._args = (K, distortion, None, K, (width, height), cv2.CV_32FC1)
+    def __init__(self, K: np.ndarray, distortion: np.ndarray, width: int, height: int,
+                 R: np.ndarray | None = None, new_K: np.ndarray | None = None):
+        self._args = (K, distortion, R, K if new_K is None else new_K, (width, height), cv2.CV_32FC1)
         self._maps = None
 
     def remap(self, rgb: np.ndarray) -> np.ndarray:
@@ -247,6 +257,28 @@ class _UndistortMaps:
             self._maps = cv2.initUndistortRectifyMap(*self._args)
         return cv2.remap(rgb, self._maps[0], self._maps[1], interpolation=cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_CONSTANT)
+
+
+def stereo_rectification(cam0: dict, cam1: dict, T_left_right: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(R1, R2, rectified T_left_right) of a calibrated pair (read_camera_yaml's dicts):
+    cv2.stereoRectify's rotations (x_rect = R x_cam, the relative rotation split between the two
+    cameras, the baseline along +-x) and the pair's extrinsic after them, a pure translation along x
+    (its round-off, ~1e-17, is set to zero)."""
+    I = cam0["intrinsics"]
+    T_right_left = invert_transform(T_left_right)  # OpenCV's (R, T): x_right = R x_left + T
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    R1, R2, *_ = cv2.stereoRectify(f64(I.K), f64(cam0["distortion"]), f64(cam1["intrinsics"].K),
+                                   f64(cam1["distortion"]), (I.width, I.height), f64(T_right_left[:3, :3]),
+                                   f64(T_right_left[:3, 3:4]), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    T_rect0, T_rect1 = np.eye(4), np.eye(4)
+    T_rect0[:3, :3], T_rect1[:3, :3] = R1, R2
+    rectified = T_rect0 @ T_left_right @ invert_transform(T_rect1)
+    off_axis = max(np.abs(rectified[:3, :3] - np.eye(3)).max(), np.abs(rectified[1:3, 3]).max())
+    if off_axis > 1e-9:  # cv2.stereoRectify's contract; a failure here is a bug, not bad input
+        raise RuntimeError(f"stereo rectification left {off_axis:.2e} of rotation or off-axis baseline")
+    clean = np.eye(4)
+    clean[0, 3] = rectified[0, 3]
+    return R1, R2, clean
 
 
 class EurocSequence:
@@ -279,6 +311,7 @@ class EurocSequence:
                                     else "no: images as recorded"}}
 
         self.T_left_right = None
+        T_rect_cam0 = np.eye(4)  # the loaded left camera from cam0: a rotation once the pair is rectified
         self.right_paths: list[Path | None] = [None] * len(self.ns)
         self._right_maps = None
         if stereo and (mav / "cam1").is_dir():
@@ -296,11 +329,17 @@ class EurocSequence:
                                      f"cam0's {self.intrinsics.width}x{self.intrinsics.height} (a stereo pair "
                                      "needs one image size)")
             self._right_intrinsics = J
-            if undistort:
-                self._right_maps = _UndistortMaps(J.K, cam1["distortion"], J.width, J.height)
             self.meta.update({"right_intrinsics": J.to_dict(), "T_B_cam1": cam1["T_BS"],
                               "right_distortion": {"model": cam1["distortion_model"],
                                                    "coefficients": cam1["distortion"].tolist()}})
+            if undistort:
+                R1, R2, self.T_left_right = stereo_rectification(cam0, cam1, self.T_left_right)
+                T_rect_cam0[:3, :3] = R1
+                I = self.intrinsics
+                self._left_maps = _UndistortMaps(I.K, cam0["distortion"], I.width, I.height, R1, I.K)
+                self._right_maps = _UndistortMaps(J.K, cam1["distortion"], J.width, J.height, R2, I.K)
+                self.meta.update({"R_rect_cam0": R1, "R_rect_cam1": R2})
+                self.meta["distortion"]["applied"] = "undistorted and stereo-rectified on load onto cam0's K"
 
         self.imu = None
         self.T_cam_imu = None
@@ -323,7 +362,7 @@ class EurocSequence:
                 self.meta["imu_noise"] = noise  # read by mvrope.slam.imu_preintegration.ImuNoise.from_meta
         if (mav / "imu0" / "data.csv").is_file():
             self.imu = read_imu_csv(mav / "imu0" / "data.csv")
-            self.T_cam_imu = invert_transform(cam0["T_BS"]) @ T_B_imu
+            self.T_cam_imu = T_rect_cam0 @ invert_transform(cam0["T_BS"]) @ T_B_imu
 
         self.T_world_cam = None
         gt_dir = mav / "state_groundtruth_estimate0"
@@ -340,7 +379,7 @@ class EurocSequence:
             # Interpolate the body's motion, then attach the camera (rigid lever arm).
             T_world_body, valid = interpolate_poses(gt["timestamps_s"], T_world_gt @ invert_transform(T_B_gt),
                                                     self.timestamps_s, gt_max_gap_s, gt_max_diff_s)
-            T = T_world_body @ cam0["T_BS"]
+            T = T_world_body @ cam0["T_BS"] @ invert_transform(T_rect_cam0)
             if not np.any(valid):
                 raise InputFileError(gt_dir / "data.csv", "no ground-truth state within "
                                      f"{gt_max_diff_s} s of (or interpolable at) any cam0 timestamp")
