@@ -1,6 +1,8 @@
 """The demo: generate the small tabletop, check its ground truth, run the whole pipeline (SLAM,
-NOCS predictor, registration, pose graph; no oracle) once per scale factor, and tabulate the
-results in the MV-ROPE paper's layout, fused and single view. ``mvrope demo`` prints it."""
+instance masks and NOCS from the predictor, registration, pose graph; no oracle) once per scale
+factor, and tabulate the results in the MV-ROPE paper's layout, fused and single view. ``mvrope
+demo`` prints it. A checkpoint without a segmentation head runs on the sequence's masks instead
+(the table's title says which)."""
 
 from __future__ import annotations
 
@@ -35,11 +37,12 @@ def demo_scene(frames: int = DEMO_FRAMES, seed: int = 0):
 @dataclass(frozen=True)
 class DemoReport:
     """sequence_dir; ground_truth_check : one line on the generated ground truth's consistency;
-    runs : scale factor -> its run (OUT/run-<scale>/)."""
+    runs : scale factor -> its run (OUT/run-<scale>/); masks : "predicted" or "gt"."""
 
     sequence_dir: Path
     ground_truth_check: str
     runs: dict[str, FolderRun]
+    masks: str = "predicted"
 
     def table(self) -> str:
         """The paper's table: fused rows, then single-view rows, one per scale factor (mean over
@@ -58,7 +61,8 @@ class DemoReport:
                               f"{m['n_keyframes'] / seconds:.2f}" if kind == "fused" else "",
                               f"{100 * bound:.2f}" if bound is not None and kind == "fused" else ""))
         classes = next(iter(self.runs.values())).evaluation.metrics.get("nocs_map", {}).get("present_classes", [])
-        title = f"NOCS mAP (%), mean over the {len(classes)} classes present ({', '.join(classes)})"
+        masks = "predicted masks" if self.masks == "predicted" else "ground-truth masks (the checkpoint cannot segment)"
+        title = f"NOCS mAP (%), mean over the {len(classes)} classes present ({', '.join(classes)}); {masks}"
         return title + "\n" + paper_table(rows, ("ATE (mm)", "keyframe/s", "scale CRB %"), extra)
 
 
@@ -81,11 +85,20 @@ def run_demo(out_dir: str | Path, frames: int = DEMO_FRAMES, seed: int = 0,
     trans_mm = np.nanmax([c.translation_error_m for c in checks]) * 1000
     check_line = (f"{summary.describe()}\nground truth check over {len(checks)} object views: NOCS vs depth "
                   f"median {nocs_mm:.2f} mm, Umeyama from NOCS+depth worst {rot:.3f} deg / {trans_mm:.2f} mm")
+    masks = demo_mask_source(checkpoint)
     runs = {}
     for scale in scales:
-        run_config = RunConfig(scale=scale, seed=seed, checkpoint=checkpoint)
+        run_config = RunConfig(scale=scale, seed=seed, checkpoint=checkpoint, masks=masks)
         runs[scale] = run_sequence_folder(summary.out_dir, out_dir / f"run-{scale}", run_config,
                                           overwrite=True, progress=progress)
         if on_run is not None:
             on_run(scale, runs[scale])
-    return DemoReport(summary.out_dir, check_line, runs)
+    return DemoReport(summary.out_dir, check_line, runs, masks)
+
+
+def demo_mask_source(checkpoint: str | None) -> str:
+    """"predicted" when the checkpoint (None: the shipped one) has a segmentation head, else "gt"."""
+    from mvrope.objects.nocs_checkpoint import load_checkpoint, shipped_checkpoint_path
+
+    net = load_checkpoint(checkpoint if checkpoint is not None else shipped_checkpoint_path()).net
+    return "predicted" if net.segmentation_channels else "gt"

@@ -277,7 +277,7 @@ def run(sequence: Sequence, config: RunConfig,
                      timestamps_s=np.array(timestamps, dtype=np.float64), T_world_cam=fused.T_world_cam,
                      objects=fused.objects, observations=fused.observations,
                      ground_truth=tuple(ground_truth), T_world_cam_gt=T_world_cam_gt, timings_s=timings,
-                     config=config.to_dict(), slam=slam_report)
+                     config={**config.to_dict(), "masks_used": stage.mask_source}, slam=slam_report)
 
 
 def run_nocs_results(result: RunResult) -> list[NocsResult]:

@@ -5,6 +5,7 @@ import json
 import pytest
 
 from mvrope.cli import main as mvrope_main
+from mvrope.objects.nocs_predictor import NocsPredictor
 from sim.config import list_presets
 
 
@@ -33,7 +34,11 @@ def test_demo_runs_the_whole_pipeline_without_oracles_and_prints_the_paper_table
         assert (run / name).stat().st_size > 0
     metrics = json.loads((run / "metrics.json").read_text())
     config = metrics["config"]
-    assert not (config["oracle_poses"] or config["oracle_nocs"] or config["oracle_depth"]) and config["masks"] == "gt"
+    assert not (config["oracle_poses"] or config["oracle_nocs"] or config["oracle_depth"])
+    # the demo runs on the shipped head's masks when it has one, on the sequence's otherwise, and says so
+    masks = "predicted" if NocsPredictor.load(device="cpu").can_segment else "gt"
+    assert config["masks"] == config["masks_used"] == masks
+    assert ("predicted masks" if masks == "predicted" else "ground-truth masks") in printed
     assert metrics["timings_s"]["slam"] > 0 and metrics["timings_s"]["nocs"] > 0
     assert metrics["trajectory"]["ate_rmse_m"] < DEMO_ATE_M
     # the single-view rows score the same keyframes' registrations against the same instances

@@ -4,15 +4,22 @@ The head (:class:`mvrope.objects.nocs_net.SegmentationHead`) gives, at half the 
 softmax over background and the six categories and a contour logit (an instance's pixels that touch
 another instance or the background). Instances are made from them at full resolution:
 
-1. logits resized to the image (bilinear), class = argmax, contour = sigmoid > ``contour_threshold``;
+1. logits resized to the image (bilinear); foreground = background probability under 0.5;
+   contour = sigmoid > ``contour_threshold``;
 2. with depth, pixels where the depth jumps by more than ``depth_edge_m`` + ``depth_edge_rel`` x depth
-   in a 3 x 3 window are cut too (two objects of one class side by side rarely share a depth);
-3. the cores (class pixels off any cut) split into 4-connected components; those under
+   in a 3 x 3 window are cut too (two objects side by side rarely share a depth);
+3. the cores (foreground pixels off any cut) split into 4-connected components; those under
    ``min_core_pixels`` are dropped;
-4. every other pixel of a class joins the nearest core of that class within ``grow_px``
-   (the cut pixels return to their instance);
-5. instances under ``min_pixels`` are dropped; the score is the mean class probability over the
-   instance's pixels.
+4. every other foreground pixel joins the nearest core within ``grow_px`` (the cut pixels return
+   to their instance);
+5. each instance takes the category with the largest summed probability over its pixels, and
+   scores the mean probability of that category there; instances under ``min_pixels`` are dropped.
+
+Instances are found without regard to category and then classified as a whole: the head's
+foreground is far better than its per-pixel category (measured on held-out views: foreground IoU
+0.83, mean category IoU 0.41; a can's pixels split between "can" and "bottle" would otherwise
+become two wrong halves). On 400 held-out views this gives mask AP50 43.4 against 36.5 for
+per-category components (benchmarks/bench_segmenter.py).
 
 Frames: image pixels (OpenCV); depth in metres, 0 or NaN where invalid.
 """
@@ -89,42 +96,33 @@ def instances_from_maps(class_probs: np.ndarray, contour_prob: np.ndarray, depth
         raise ValueError(f"class_probs {class_probs.shape} and contour_prob {contour_prob.shape} do not fit")
     if depth_m is not None and depth_m.shape != (h, w):
         raise ValueError(f"depth {depth_m.shape} and segmentation {(h, w)} sizes differ")
-    classes = class_probs.argmax(0)
+    foreground = class_probs[0] < 0.5
     cut = contour_prob > config.contour_threshold
     if depth_m is not None:
         cut |= depth_edges(depth_m, config)
-    cores = np.zeros((h, w), np.int32)  # unique core labels over all classes, 0 = none
-    core_class = [0]
-    for c in range(1, n_channels):
-        region = classes == c
-        if not region.any():
-            continue
-        n, labels, stats, _ = cv2.connectedComponentsWithStats((region & ~cut).astype(np.uint8), connectivity=4)
-        keep = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= config.min_core_pixels) + 1
-        if keep.size == 0:
-            continue
-        relabel = np.zeros(n, np.int32)
-        relabel[keep] = np.arange(len(core_class), len(core_class) + keep.size)
-        cores = np.where(labels > 0, np.maximum(cores, relabel[labels]), cores)
-        core_class += [c] * keep.size
-    if len(core_class) == 1:
+    n, components, stats, _ = cv2.connectedComponentsWithStats((foreground & ~cut).astype(np.uint8), connectivity=4)
+    keep = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= config.min_core_pixels) + 1
+    if keep.size == 0:
         return InstanceSegmentation(np.full((h, w), BACKGROUND, np.uint8), (), (), ())
+    relabel = np.zeros(n, np.int32)
+    relabel[keep] = np.arange(1, keep.size + 1)
+    cores = relabel[components]  # 1..len(keep), 0 = none
     distance, (rows, cols) = ndimage.distance_transform_edt(cores == 0, return_indices=True)
-    nearest = cores[rows, cols]
-    core_class = np.asarray(core_class)
-    joined = (classes > 0) & (distance <= config.grow_px) & (core_class[nearest] == classes)
-    labels = np.where(cores > 0, cores, np.where(joined, nearest, 0)).ravel()
-    max_prob = np.take_along_axis(class_probs, classes[None], 0)[0].ravel()
-    n_labels = len(core_class)
+    joined = foreground & (distance <= config.grow_px)
+    labels = np.where(cores > 0, cores, np.where(joined, cores[rows, cols], 0)).ravel()
+    n_labels = keep.size + 1
     area = np.bincount(labels, minlength=n_labels)
-    score = np.bincount(labels, weights=max_prob, minlength=n_labels) / np.maximum(area, 1)
+    summed = np.stack([np.bincount(labels, weights=class_probs[c].ravel(), minlength=n_labels)
+                       for c in range(1, n_channels)])  # (n_categories, n_labels)
+    category = summed.argmax(0) + 1
+    score = summed.max(0) / np.maximum(area, 1)
     kept = [label for label in range(1, n_labels) if area[label] >= config.min_pixels]
     kept.sort(key=lambda label: -score[label])
     kept = kept[:BACKGROUND - 1]
     lookup = np.full(n_labels, BACKGROUND, np.uint8)
     lookup[kept] = np.arange(1, len(kept) + 1)
     return InstanceSegmentation(mask=lookup[labels].reshape(h, w), instance_ids=tuple(range(1, len(kept) + 1)),
-                                class_ids=tuple(int(core_class[label]) for label in kept),
+                                class_ids=tuple(int(category[label]) for label in kept),
                                 scores=tuple(float(score[label]) for label in kept))
 
 

@@ -75,13 +75,25 @@ def test_depth_edges_ignore_invalid_depth_and_follow_the_relative_bound():
     assert np.array_equal(np.flatnonzero(edges.any(0)), [39, 40])
 
 
-def test_classes_separate_touching_instances_without_a_cut():
-    class_map, truth, _ = _two_touching_squares(CAN, MUG)
-    result = instances_from_maps(_probs(class_map), np.zeros((H, W)))
-    assert sorted(result.class_ids) == [CAN, MUG]
+def test_touching_instances_of_two_classes_are_split_by_the_contour_and_keep_their_classes():
+    class_map, truth, contour = _two_touching_squares(CAN, MUG)
+    result = instances_from_maps(_probs(class_map), contour)
     by_class = {c: frozenset(np.flatnonzero(result.mask == i)) for i, c in zip(result.instance_ids, result.class_ids)}
-    assert by_class[CAN] == frozenset(np.flatnonzero(truth == 1))
-    assert by_class[MUG] == frozenset(np.flatnonzero(truth == 2))
+    assert by_class == {CAN: frozenset(np.flatnonzero(truth == 1)), MUG: frozenset(np.flatnonzero(truth == 2))}
+
+
+def test_an_instance_takes_the_class_most_of_its_probability_says_and_scores_its_mean():
+    # one object whose pixels the head splits between two classes (a can read partly as a bottle):
+    # one instance, not two halves, of the class with the larger summed probability
+    class_map, truth, _ = _two_touching_squares(CAN, MUG)
+    bottle = CATEGORIES.index("bottle") + 1
+    class_map[truth == 2] = bottle  # left square "can" at 0.9, right square "bottle" at 0.6
+    confidence = np.where(truth == 1, 0.9, 0.6)
+    result = instances_from_maps(_probs(class_map, confidence), np.zeros((H, W)))
+    assert result.class_ids == (CAN,)
+    assert np.array_equal(result.mask != BACKGROUND, truth != BACKGROUND)
+    # mean P(can): 0.9 on the left half, (1 - 0.6) / 6 on the right half
+    np.testing.assert_allclose(result.scores, [(0.9 + 0.4 / 6) / 2], atol=1e-12)
 
 
 def test_small_blobs_are_dropped_and_scores_are_mean_class_probability_in_order():

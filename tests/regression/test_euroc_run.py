@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from fused_objects import nearest_fused_objects
 from mvrope.cli import main as mvrope_main
 from mvrope.geometry.transforms import invert_transform
 from mvrope.io.readers import read_euroc, read_sequence
@@ -257,14 +258,7 @@ def test_distorted_euroc_stereo_recording_runs_the_whole_pipeline(recording, cap
     assert metrics["trajectory"]["ate_rmse_m"] < ATE_M
     trajectory = read_tum(out / "trajectory.txt")
     assert len(trajectory.timestamps_s) == metrics["n_keyframes"]
-    T_align = np.array(metrics["T_align_world"])
-    objects = json.loads((out / "objects.json").read_text())
-    truth = json.loads((root / "generated" / "objects.json").read_text())
-    nearest = []
-    for gt in truth:
-        T_world_obj = np.array(gt["T_world_obj"])
-        nearest.append(min((float(np.linalg.norm((T_align @ np.array(o["T_world_obj"]))[:3, 3] - T_world_obj[:3, 3])),
-                            o["category"], gt["category"]) for o in objects))
+    nearest = nearest_fused_objects(out, root / "generated")
     print("nearest fused object per generated one (m, class, true class):", nearest)
     assert all(d < (CAMERA_CENTRE_ERROR_M if true == "camera" else CENTRE_ERROR_M) and found == true
                for d, found, true in nearest), nearest

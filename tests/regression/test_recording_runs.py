@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
+from fused_objects import nearest_fused_objects
 from mvrope.cli import main as mvrope_main
 from mvrope.io.readers import read_sequence
 from mvrope.io.tum import TumTrajectory, read_tum, write_tum
@@ -88,13 +89,7 @@ def test_tum_recording_with_a_mask_folder_runs_the_whole_pipeline(recording, cap
     trajectory = read_tum(out / "trajectory.txt")
     assert len(trajectory.timestamps_s) == metrics["n_keyframes"] == len(list((out / "results").glob("*.pkl")))
     # objects: every generated instance found, of its class, near its true centre
-    T_align = np.array(metrics["T_align_world"])
-    objects = json.loads((out / "objects.json").read_text())
-    truth = json.loads((root / "generated" / "objects.json").read_text())
-    nearest = []
-    for gt in truth:
-        T_world_obj = np.array(gt["T_world_obj"])
-        nearest.append(min((float(np.linalg.norm((T_align @ np.array(o["T_world_obj"]))[:3, 3] - T_world_obj[:3, 3])),
-                            o["category"], gt["category"]) for o in objects))
+    nearest = nearest_fused_objects(out, root / "generated")
     print("nearest fused object per generated one (m, class, true class):", nearest)
     assert all(d < CENTRE_ERROR_M and found == true for d, found, true in nearest), nearest
+
