@@ -136,14 +136,18 @@ def resolve_mask_source(config: RunConfig, sequence: Sequence) -> str:
 class NocsStage:
     """Where keyframes' masks and NOCS maps come from: masks from the sequence, a folder or the
     predictor's segmentation head (``mask_source``); NOCS from the ground truth (``oracle_nocs``)
-    or the predictor. ``seconds`` adds up the predictor's time."""
+    or the predictor. ``seconds`` adds up the predictor's time. A mask folder is checked against
+    ``sequence`` (its frame count and image size) before anything runs."""
 
-    def __init__(self, config: RunConfig, mask_source: str = "gt"):
+    def __init__(self, config: RunConfig, mask_source: str = "gt", sequence: Sequence | None = None):
         self.predictor = None
         self.seconds = 0.0
         self.oracle_nocs = config.oracle_nocs
         self.mask_source = mask_source
-        self.masks = MaskFolder(mask_source) if mask_source not in MASK_SOURCES else None
+        self.masks = None
+        if mask_source not in MASK_SOURCES:
+            shape = None if sequence is None else (sequence.intrinsics.height, sequence.intrinsics.width)
+            self.masks = MaskFolder(mask_source, None if sequence is None else len(sequence), shape)
         if not config.oracle_nocs or mask_source == "predicted":
             from mvrope.objects.nocs_predictor import NocsPredictor
 
@@ -205,7 +209,7 @@ def slam_keyframes(sequence: Sequence, config: RunConfig, slam,
                    stage: NocsStage | None = None) -> Iterator[tuple[Keyframe, Frame]]:
     """Keyframes from a result of :func:`run_slam_stage` (poses in the first keyframe's frame,
     metric depth, pose covariances); masks and NOCS maps as the config asks."""
-    stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence))
+    stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence), sequence)
     for k, skf in enumerate(slam.keyframes):
         frame = sequence.frame(skf.frame_index)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
@@ -221,7 +225,7 @@ def oracle_keyframes(sequence: Sequence, config: RunConfig,
                      stage: NocsStage | None = None) -> Iterator[tuple[Keyframe, Frame]]:
     """Keyframes built from the sequence's ground truth as the config asks (see the module docstring)."""
     check_stages_available(config)
-    stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence))
+    stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence), sequence)
     sigma2 = ORACLE_POSE_SIGMA ** 2
     for k, index in enumerate(keyframe_frame_indices(len(sequence), config.keyframe_every)):
         frame = sequence.frame(index)
@@ -240,7 +244,7 @@ def run(sequence: Sequence, config: RunConfig,
     """Run the pipeline on a sequence. ``progress(done, total)`` is called after each keyframe."""
     start = time.perf_counter()
     check_stages_available(config)
-    stage = NocsStage(config, resolve_mask_source(config, sequence))
+    stage = NocsStage(config, resolve_mask_source(config, sequence), sequence)
     fusion = ObjectFusion(sequence.intrinsics, config.fusion, np.random.default_rng(config.seed))
     n_keyframes = len(keyframe_frame_indices(len(sequence), config.keyframe_every))
     frame_indices, timestamps, ground_truth, T_gt = [], [], [], []

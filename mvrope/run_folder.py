@@ -27,6 +27,8 @@ class FolderRun:
         """One line: keyframes, objects, the fused NOCS mAP over the classes present, object errors."""
         m = self.evaluation.metrics
         line = f"{self.out_dir}: {len(self.result.frame_indices)} keyframes, {len(self.result.objects)} objects"
+        if not self.result.objects:
+            line += " (no object was found: the masks hold no instance, or none registered)"
         mean = m.get("nocs_map", {}).get("mean_present_classes")
         if mean:
             line += (f"; NOCS mAP over the {len(m['nocs_map']['present_classes'])} classes present: "

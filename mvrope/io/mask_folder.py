@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from mvrope.errors import InputFileError
+from mvrope.io.frame_files import check_frame_files
 from mvrope.io.sequence_folder import frame_stem, read_mask_png, read_meta
 from mvrope.types import CATEGORIES
 
@@ -20,10 +21,17 @@ from mvrope.types import CATEGORIES
 class MaskFolder:
     """Reads one frame's mask and labels at a time; every problem is an InputFileError naming the file."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, n_frames: int | None = None, shape: tuple[int, int] | None = None):
+        """``n_frames``, ``shape`` (H, W): the sequence's frame count and image size; given, the
+        folder must hold a mask and a meta file for exactly those frames, and frame 0's mask must be
+        of that size (a folder made for another recording fails here, not at a later keyframe)."""
         self.path = Path(path)
         if not self.path.is_dir():
             raise InputFileError(self.path, "mask folder not found")
+        if n_frames is not None:
+            check_frame_files(self.path, n_frames, "the sequence", required=("mask.png", "meta.txt"))
+        if shape is not None and n_frames:
+            self.load(0, shape)
 
     def load(self, index: int, shape: tuple[int, int]) -> tuple[np.ndarray, list[tuple[int, int]]]:
         """(mask (H, W) uint8, [(inst_id, class_id)]) of frame ``index``; ``shape`` (H, W) is the frame's."""

@@ -19,6 +19,7 @@ import numpy as np
 
 from mvrope.errors import InputFileError
 from mvrope.io.atomic import AtomicDirectory, write_failure
+from mvrope.io.frame_files import check_frame_files, check_png_sizes
 from mvrope.io.nocs_coord import coord_png_to_nocs
 from mvrope.io.nocs_results import read_pickle_dict
 from mvrope.io.tum import TumTrajectory, read_tum, write_tum
@@ -287,7 +288,9 @@ class SequenceFolder:
     intrinsics, timestamps_s (N,), T_world_cam (N, 4, 4) ground truth, meta (sequence.json dict),
     objects (objects.json list), depth_scale (depth PNG units per metre, sequence.json's; the
     project writes 1000), extrinsics ({"T_cam_imu", "T_left_right"}: (4, 4) float64, where given).
-    Every malformed file is an InputFileError naming it.
+    Every malformed file is an InputFileError naming it; so is a frame file missing where the other
+    frames have one, one of a frame beyond the timestamps, or a PNG whose size is not the intrinsics'
+    (mvrope.io.frame_files; PNG headers only, so opening stays fast).
     """
 
     def __init__(self, path: str | Path):
@@ -308,6 +311,8 @@ class SequenceFolder:
         self.timestamps_s = _finite_array(meta_path, "timestamps", self.meta["timestamps"])
         if self.timestamps_s.size == 0:
             raise InputFileError(meta_path, "timestamps: no frames")
+        check_frame_files(self.path, len(self.timestamps_s), "sequence.json's timestamps", required=("color.png",))
+        check_png_sizes(self.path, self.intrinsics.width, self.intrinsics.height, "the intrinsics'")
         self.depth_scale = _depth_scale(meta_path, self.meta["depth_scale"])
         self.extrinsics = {key: _finite_array(meta_path, key, self.meta[key], (4, 4))
                            for key in ("T_cam_imu", "T_left_right") if key in self.meta}
