@@ -47,9 +47,10 @@ class FolderRun:
 
 
 def run_sequence_folder(sequence_path, out_dir, config, overwrite: bool = False,
-                        progress: ProgressFactory | None = None) -> FolderRun:
+                        progress: ProgressFactory | None = None, reader_options: dict | None = None) -> FolderRun:
     """Run the pipeline (``config``: a :class:`mvrope.pipeline.RunConfig`) on the recording at
-    ``sequence_path`` (any format :func:`mvrope.io.readers.read_sequence` reads) and write OUT/."""
+    ``sequence_path`` (any format :func:`mvrope.io.readers.read_sequence` reads, with its
+    ``reader_options``) and write OUT/."""
     from mvrope.eval.run_report import contact_sheet_positions, keyframe_thumbnails, report_png
     from mvrope.io.readers import read_sequence
     from mvrope.io.run_output import check_output_folder, write_run
@@ -57,7 +58,7 @@ def run_sequence_folder(sequence_path, out_dir, config, overwrite: bool = False,
 
     check_stages_available(config)
     check_output_folder(out_dir, overwrite)
-    sequence = read_sequence(sequence_path)
+    sequence = read_sequence(sequence_path, **(reader_options or {}))
     n_steps = (len(keyframe_frame_indices(len(sequence), config.keyframe_every)) if config.oracle_poses
                else len(sequence))  # the SLAM reports progress per frame
     result = run(sequence, config, progress=progress(n_steps) if progress is not None else None)

@@ -21,7 +21,8 @@ ORACLES = ("poses", "depth", "nocs")
 def register(sub) -> None:
     p = sub.add_parser("run", help="estimate camera poses and object poses/sizes of a sequence",
                        description=__doc__)
-    p.add_argument("sequence", metavar="SEQ", help="sequence folder (as `mvrope generate` writes)")
+    p.add_argument("sequence", metavar="SEQ",
+                   help="recording folder: as `mvrope generate` writes, a NOCS scene, TUM RGB-D or EuRoC")
     p.add_argument("--out", required=True, metavar="OUT", help="output folder")
     p.add_argument("--oracle", action="append", choices=ORACLES, default=[],
                    help="replace a stage by the sequence's ground truth (repeatable): poses (SLAM), "
@@ -33,12 +34,19 @@ def register(sub) -> None:
                    help="instance masks: gt (the sequence's), predicted (the checkpoint's segmentation head), "
                         "a folder of NNNN_mask.png + NNNN_meta.txt, or auto (default: the sequence's where it "
                         "has them, else predicted)")
-    p.add_argument("--keyframe-every", type=int, default=5, metavar="N", help="with --oracle poses, every N-th frame is a keyframe (5); "
+    p.add_argument("--keyframe-every", type=int, default=5, metavar="N",
+                   help="with --oracle poses, every N-th frame is a keyframe (5); "
                         "the SLAM picks its own keyframes by flow magnitude")
     p.add_argument("--slam-profile", choices=("accurate", "fast"), default="accurate",
                    help="SLAM settings: accurate (default) or fast (fewer flow edges, ~20 %% more "
                         "keyframes/s, ATE ~0.15 mm more on the small preset)")
     p.add_argument("--checkpoint", metavar="CKPT", help="NOCS predictor checkpoint (default: the shipped one)")
+    p.add_argument("--nocs-gt", metavar="DIR",
+                   help="NOCS REAL275/CAMERA scene: the release's ground-truth pickles (e.g. gts/real_test), "
+                        "to score the run")
+    p.add_argument("--nocs-models", metavar="DIR",
+                   help="NOCS scene: the release's object models (obj_models/real_test, obj_models/val) for "
+                        "the box sizes the pickles lack")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (0)")
     p.add_argument("--loss", choices=("l2", "huber", "gnc"), default="gnc",
                    help="pose-graph loss: l2, huber, gnc (robust to many outliers; default)")
@@ -63,17 +71,32 @@ def build_config(args):
         raise ConfigError(f"command line: {exc}") from None
 
 
+def reader_options(args) -> dict:
+    """The recording reader's options from the command line (mvrope.io.readers.read_sequence)."""
+    options = {"gt_dir": args.nocs_gt, "models_dir": args.nocs_models}
+    options = {key: value for key, value in options.items() if value is not None}
+    if options:
+        from mvrope.io.readers import detect_kind
+
+        if detect_kind(args.sequence) != "nocs":
+            raise ConfigError("command line: --nocs-gt and --nocs-models apply to NOCS REAL275/CAMERA scene "
+                              f"folders, and {args.sequence} is not one")
+    return options
+
+
 def run(args) -> int:
     print(run_and_report(args.sequence, args.out, build_config(args), overwrite=args.overwrite,
-                         no_progress=args.no_progress))
+                         no_progress=args.no_progress, reader_options=reader_options(args)))
     return 0
 
 
-def run_and_report(sequence_path, out_dir, config, overwrite: bool = False, no_progress: bool = False) -> str:
+def run_and_report(sequence_path, out_dir, config, overwrite: bool = False, no_progress: bool = False,
+                   reader_options: dict | None = None) -> str:
     """Run the pipeline on a recording with a progress bar, write OUT/ and return its summary line."""
     from mvrope.cli.generate import progress_bar
     from mvrope.run_folder import run_sequence_folder
 
     outcome = run_sequence_folder(sequence_path, out_dir, config, overwrite=overwrite,
-                                  progress=lambda n: progress_bar(n, "run", no_progress))
+                                  progress=lambda n: progress_bar(n, "run", no_progress),
+                                  reader_options=reader_options)
     return outcome.summary_line()
