@@ -40,6 +40,7 @@ from mvrope.slam.imu_static import StaticGyroBias
 from mvrope.slam.keyframes import CONFIDENT, motion_decision
 from mvrope.slam.scale_depth import DepthPrior, depth_prior
 from mvrope.slam.scale_imu import GyroTerms, ImuTerms
+from mvrope.slam.motion_model import constant_velocity_pose
 from mvrope.slam.scale_stereo import stereo_keyframe
 from mvrope.slam.slam_imu import ImuCoupling
 from mvrope.slam.slam_output import output_depth, relative_covariance
@@ -262,6 +263,10 @@ class DenseSlam(ImuCoupling):
         pooled = pool_flow(track_flow, track_conf, self.grid)
         weight = pooled.weight * texture_weight(src.gray, self.grid)
         T_init, motion_terms = src.T_cam_world, None
+        if cfg.constant_velocity_init and len(self.kfs) >= 2 and self.imu is None:
+            prev = self.kfs[last - 1]
+            T_init = constant_velocity_pose(prev.T_cam_world, prev.timestamp_s, src.T_cam_world, src.timestamp_s,
+                                            timestamp_s)
         if self.imu_aligned:
             T_init, motion_terms = self._imu_prediction(src, frame_index, timestamp_s)
         elif self.imu is not None:

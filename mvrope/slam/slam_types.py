@@ -88,7 +88,13 @@ class SlamConfig:
     two_view_depth : with the IMU (monocular colour), each keyframe's output depth is the
     two-view stereo depth from its best partner keyframes, checked against the BA depth like a
     sensor's, instead of the BA depth alone; covariance_inflation : factor on the output pose
-    covariances (None: COVARIANCE_INFLATION of the scale factor); use_schur :
+    covariances (None: COVARIANCE_INFLATION of the scale factor); constant_velocity_init : the
+    motion-only BA of a new keyframe starts from the last two keyframes' motion carried on
+    (mvrope.slam.motion_model) instead of the last keyframe's pose (with the IMU, its own
+    prediction once aligned): on the demo's 60-frame orbit with stereo scale the last pose as the
+    start lost tracking at frame 31 (the BA settled 12 mm off, the edges' flow around that
+    prediction failed, and every later frame was rejected), the prediction keeps all 60 frames
+    (ATE 0.24 mm), and with depth scale it gives 0.19 mm against 0.22 mm; use_schur :
     False solves the full BA system instead (the benchmark's baseline)."""
 
     motion: MotionFilterConfig = field(default_factory=MotionFilterConfig)
@@ -109,6 +115,7 @@ class SlamConfig:
     remeasure_px: float = 0.5
     covariance_inflation: float | None = None
     two_view_depth: bool = True
+    constant_velocity_init: bool = True
     imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
 
     @classmethod

@@ -490,3 +490,22 @@ def test_a_still_start_gives_the_gyroscope_bias_that_keeps_the_monocular_start_m
     _, _, ratio_unbiased = metric_errors("imu after a still start, unbiased", seq, unbiased)
     assert se3.ate_rmse_m < IMU_ATE_M
     assert abs(ratio - ratio_unbiased) < STILL_BIAS_INVARIANCE_REL
+
+
+DEMO_TRACKED_FRAMES = 36
+"""The demo's recording (small preset at 640x480, 1 deg per frame, every sensor) for 36 frames:
+with stereo scale and the last keyframe's pose as the motion-only BA's start, the SLAM lost
+frame 13 here (and frames 31-59 of the demo's 60), because the BA settled centimetres off and the
+new edges' flow, measured around that prediction, failed; the constant-velocity start
+(mvrope.slam.motion_model) tracks every frame."""
+
+
+def test_the_demo_recording_is_tracked_through_every_frame_with_stereo_scale(tmp_path):
+    from mvrope.demo import demo_scene
+
+    generate_sequence(demo_scene(DEMO_TRACKED_FRAMES), tmp_path / "seq")
+    sequence = read_sequence(tmp_path / "seq")
+    result = run_slam(sequence, scale="stereo")
+    se3, _, ratio = metric_errors("demo stereo", sequence, result)
+    assert [e.frame_index for e in result.events] == []
+    assert se3.ate_rmse_m < STEREO_ATE_M and abs(ratio - 1) < MAP_SCALE_REL
