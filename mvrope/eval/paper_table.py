@@ -12,14 +12,16 @@ COLUMN_NAMES = {"iou25": "IoU25", "iou50": "IoU50", "iou75": "IoU75", "5deg2cm":
 
 def paper_table(rows: Sequence[tuple[str, dict | None]], extra: Sequence[str] = (),
                 extra_values: Sequence[Sequence[str]] | None = None) -> str:
-    """Fixed-width table: ``rows`` are (label, {metric key: percent} or None for "n/a"); ``extra``
+    """Fixed-width table: ``rows`` are (label, {metric key: percent} or None for "n/a", as is a
+    missing key); ``extra``
     names more columns whose cells ``extra_values`` gives per row as strings."""
     width = max([len(label) for label, _ in rows] + [6])
     header = f"{'':<{width}} " + " ".join(f"{COLUMN_NAMES[k]:>7}" for k in TABLE_KEYS)
     header += "".join(f" {name:>10}" for name in extra)
     lines = [header]
     for i, (label, values) in enumerate(rows):
-        cells = [f"{values[k]:>7.1f}" if values is not None else f"{'n/a':>7}" for k in TABLE_KEYS]
+        cells = [f"{values[k]:>7.1f}" if values is not None and values.get(k) is not None else f"{'n/a':>7}"
+                 for k in TABLE_KEYS]
         line = f"{label:<{width}} " + " ".join(cells)
         if extra_values is not None:
             line += "".join(f" {v:>10}" for v in extra_values[i])
