@@ -114,7 +114,7 @@ def test_ate_and_rpe_agree_with_evo_on_the_same_files(tmp_path, align):
     from evo.core import metrics, sync
     from evo.tools import file_interface
 
-    from mvrope.cli.eval_traj import evaluate_tum_files
+    from mvrope.eval.trajectory_files import evaluate_tum_files
 
     rng = np.random.default_rng(3)
     ref = smooth_trajectory(rng, n=300)
