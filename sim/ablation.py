@@ -29,9 +29,10 @@ from scenes.config_schema import convert_value
 from sim.config import SceneConfig
 from sim.generator import GenerationSummary, ProgressCallback, generate_sensor_variants
 from sim.sensors import SensorRig
-from sim.sensors.config import DepthParamsTable, ImuParamsTable
+from sim.sensors.config import CameraTable, DepthParamsTable, ImuParamsTable
 
-_TABLES = {"depth": ("depth_params", DepthParamsTable), "imu": ("imu_params", ImuParamsTable)}
+_TABLES = {"depth": ("depth_params", DepthParamsTable), "imu": ("imu_params", ImuParamsTable),
+           "camera": ("camera", CameraTable)}
 _STEREO_KEYS = {"baseline_m": "stereo_baseline_m"}
 
 

@@ -2,7 +2,7 @@
 
 scene config -> ``scenes.build.build_scene`` -> ``sim.physics.settle`` -> ``sim.trajectory`` ->
 ``sim.render`` (colour, depth, ids in one pass; NOCS from geometry) -> ``sim.sensors`` (depth model,
-right view, IMU) -> ``mvrope.io`` writer.
+right view, IMU, the colour camera's sensor model) -> ``mvrope.io`` writer.
 """
 
 from __future__ import annotations
@@ -222,9 +222,16 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                     right_rgb = right_views[rig.baseline_m]
                 view = DepthView(rendered.depth_m, rendered.color_rgb, settled.intrinsics, right_rgb, rig.baseline_m)
                 depth_m = rig.depth.measure(view, sensor_rng(base.seed, "depth", index))
+                # The depth models see the rendered images (stereo matching adds its own image noise);
+                # the written images are the colour camera's, each of the pair with its own draw.
+                color_rgb, right_out = rendered.color_rgb, right_rgb
+                if not rig.camera.is_ideal:
+                    color_rgb = rig.camera.apply(rendered.color_rgb, sensor_rng(base.seed, "camera", index))
+                    if right_rgb is not None:
+                        right_out = rig.camera.apply(right_rgb, sensor_rng(base.seed, "camera_right", index))
                 writer.add_frame(index, FrameRecord(
-                    color_rgb=rendered.color_rgb, depth_mm=depth_to_png_mm(depth_m), depth_gt_mm=depth_gt_mm,
-                    mask=rendered.inst_ids, coord_rgb=coord, meta_lines=meta, gt=gt, right_rgb=right_rgb))
+                    color_rgb=color_rgb, depth_mm=depth_to_png_mm(depth_m), depth_gt_mm=depth_gt_mm,
+                    mask=rendered.inst_ids, coord_rgb=coord, meta_lines=meta, gt=gt, right_rgb=right_out))
             if progress is not None:
                 progress(index + 1, base.frames)
         finals = [_finish(writer, config, rig, settled) for config, rig, writer in zip(configs, rigs, writers)]

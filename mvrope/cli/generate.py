@@ -8,6 +8,7 @@ from mvrope.errors import ConfigError
 
 DEPTH_SENSORS = ("ideal", "structure", "kinect", "zed")
 IMU_PRESETS = ("none", "euroc", "tumvi", "ideal")
+CAMERA_MODELS = ("ideal", "d435", "zed2", "phone")
 
 
 def add_scene_options(p) -> None:
@@ -22,6 +23,9 @@ def add_scene_options(p) -> None:
     p.add_argument("--stereo", action="store_true",
                    help="also write the right camera image NNNN_right.png and T_left_right "
                         "(always on with --depth-sensor zed)")
+    p.add_argument("--camera", choices=CAMERA_MODELS,
+                   help="colour camera sensor model (overrides [sensors.camera] model, keeping its parameter "
+                        "overrides; 'ideal' drops them: the rendered image as it is; default: ideal)")
     p.add_argument("--overwrite", action="store_true", help="replace the output folder if it exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -35,6 +39,7 @@ def register(sub) -> None:
 
 def load_config(args):
     from sim.config import load_scene_config
+    from sim.sensors.config import CameraTable
 
     config = load_scene_config(args.scene)
     changes = {}
@@ -49,6 +54,9 @@ def load_config(args):
         sensor_changes["imu"] = args.imu
     if args.stereo:
         sensor_changes["stereo"] = True
+    if args.camera is not None:
+        sensor_changes["camera"] = (CameraTable() if args.camera == "ideal"
+                                    else dataclasses.replace(config.sensors.camera, model=args.camera))
     try:
         if sensor_changes:
             changes["sensors"] = dataclasses.replace(config.sensors, **sensor_changes)

@@ -1,8 +1,10 @@
-"""Sensor models of the generator: depth presets, the stereo pair, the IMU (issue 3).
+"""Sensor models of the generator: depth presets, the stereo pair, the IMU (issue 3), the colour
+camera's photometric model (issue 15).
 
 Registry: ``DEPTH_MODELS`` maps a preset name (``[sensors] depth``, ``--depth-sensor``) to its model
 class and parameter dataclass (whose defaults are the preset); ``IMU_PRESETS`` maps an IMU preset
-to its parameters. :class:`SensorRig` is what the generator uses: built from a scene config,
+to its parameters; ``CAMERA_PRESETS`` maps a colour camera preset (``[sensors.camera] model``,
+``--camera``) to its parameters. :class:`SensorRig` is what the generator uses: built from a scene config,
 validated against the camera, and described in sequence.json.
 
 Randomness: every sensor draws from its own stream of the sequence seed (:func:`sensor_rng`),
@@ -18,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mvrope.errors import ConfigError
+from sim.sensors.camera_model import (CAMERA_KEY, CAMERA_PRESETS, IDEAL_CAMERA, CameraModel,
+                                      CameraModelParams)
 from sim.sensors.depth_model import DepthModel, DepthView, IdealDepth, IdealParams
 from sim.sensors.depth_structured_light import StructuredLightDepth, StructuredLightParams
 from sim.sensors.depth_tof import TofDepth, TofParams
@@ -32,12 +36,13 @@ DEPTH_MODELS: dict[str, tuple[type[DepthModel], type]] = {
     "zed": (StereoDepth, StereoParams),
 }
 
-_STREAMS = {"depth": 0x6470, "imu": 0x696D}  # "dp", "im"
+_STREAMS = {"depth": 0x6470, "imu": 0x696D, "camera": 0x6361, "camera_right": 0x6372}  # "dp", "im", "ca", "cr"
 _SENSOR_KEY = 0x73656E73  # "sens"
 
 
 def sensor_rng(seed: int, stream: str, index: int = 0) -> np.random.Generator:
-    """The random stream of sensor ``stream`` ("depth" or "imu") for frame ``index`` of a sequence."""
+    """The random stream of sensor ``stream`` ("depth", "imu", "camera" for the colour image,
+    "camera_right" for the stereo pair's right image) for frame ``index`` of a sequence."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_SENSOR_KEY, _STREAMS[stream], index)))
 
 
@@ -64,6 +69,31 @@ def resolve_imu_params(sensors) -> ImuParams | None:
     return dataclasses.replace(IMU_PRESETS[sensors.imu], **given)
 
 
+def resolve_camera_params(sensors) -> CameraModelParams | None:
+    """The chosen colour camera preset's parameters with the ``[sensors.camera]`` overrides; None for
+    the ideal camera. An override that only matters with a switch that is off (``jpeg_quality``
+    without ``jpeg``, ``demosaic`` without ``bayer``, ``gamma`` without ``tone_curve = "gamma"``) is a
+    ConfigError rather than a silent no-op."""
+    table = sensors.camera
+    given = table.given()
+    if table.model == "ideal":
+        if given:
+            raise ConfigError(f"{CAMERA_KEY}.{next(iter(given))}: set, but {CAMERA_KEY}.model is 'ideal' "
+                              f"(the ideal camera has no parameters)")
+        return None
+    params = dataclasses.replace(CAMERA_PRESETS[table.model], **given)
+    for key, needs, on in (("jpeg_quality", "jpeg", params.jpeg), ("demosaic", "bayer", params.bayer),
+                           ("gamma", "tone_curve = 'gamma'", params.tone_curve == "gamma")):
+        if key in given and not on:
+            raise ConfigError(f"{CAMERA_KEY}.{key}: set, but has no effect without {needs}")
+    return params
+
+
+def make_camera_model(sensors) -> CameraModel:
+    params = resolve_camera_params(sensors)
+    return IDEAL_CAMERA if params is None else CameraModel(sensors.camera.model, params)
+
+
 def make_depth_model(sensors) -> DepthModel:
     model_cls, _ = DEPTH_MODELS[sensors.depth]
     return model_cls(resolve_depth_params(sensors))
@@ -81,7 +111,8 @@ class SensorRig:
     """The sensors of one sequence.
 
     depth : the depth model; T_left_right : (4, 4) right-to-left extrinsic or None (no stereo);
-    imu : IMU parameters or None; T_cam_imu : (4, 4) IMU-to-camera extrinsic or None; imu_preset : name
+    imu : IMU parameters or None; T_cam_imu : (4, 4) IMU-to-camera extrinsic or None; imu_preset : name;
+    camera : the colour camera's photometric model (both images of a stereo pair)
     """
 
     depth: DepthModel
@@ -89,6 +120,7 @@ class SensorRig:
     imu: ImuParams | None
     T_cam_imu: np.ndarray | None
     imu_preset: str = "none"
+    camera: CameraModel = IDEAL_CAMERA
 
     @classmethod
     def from_config(cls, sensors, camera_fps: float) -> "SensorRig":
@@ -100,7 +132,7 @@ class SensorRig:
         return cls(depth=make_depth_model(sensors),
                    T_left_right=stereo_extrinsic(sensors.stereo_baseline_m) if sensors.writes_stereo else None,
                    imu=imu, T_cam_imu=T_CAM_IMU_DEFAULT.copy() if imu is not None else None,
-                   imu_preset=sensors.imu)
+                   imu_preset=sensors.imu, camera=make_camera_model(sensors))
 
     @property
     def baseline_m(self) -> float:
@@ -110,8 +142,11 @@ class SensorRig:
         return simulate_imu(trajectory, self.T_cam_imu, self.imu, t_end_s, sensor_rng(seed, "imu"))
 
     def describe(self, imu: ImuSimulation | None = None) -> dict:
-        """sequence.json "sensors" entries (besides "rgb") for this rig."""
+        """sequence.json "sensors" entries (besides "rgb") for this rig; "camera" only when the colour
+        camera is not the ideal one (whose sequences stay byte-identical to those made before it)."""
         out = {"depth": self.depth.describe()}
+        if not self.camera.is_ideal:
+            out["camera"] = self.camera.describe()
         if self.T_left_right is not None:
             out["stereo"] = {"baseline_m": self.baseline_m, "right": "NNNN_right.png",
                              "source": "ZED 2 datasheet baseline 120 mm (default); rectified pair, "
@@ -127,6 +162,7 @@ class SensorRig:
         return out
 
 
-__all__ = ["DEPTH_MODELS", "IMU_PRESETS", "DepthModel", "DepthView", "ImuParams", "ImuSimulation",
-           "SensorRig", "make_depth_model", "resolve_depth_params", "resolve_imu_params", "sensor_rng",
-           "simulate_imu", "stereo_extrinsic"]
+__all__ = ["CAMERA_PRESETS", "DEPTH_MODELS", "IMU_PRESETS", "CameraModel", "CameraModelParams", "DepthModel",
+           "DepthView", "ImuParams", "ImuSimulation", "SensorRig", "make_camera_model", "make_depth_model",
+           "resolve_camera_params", "resolve_depth_params", "resolve_imu_params", "sensor_rng", "simulate_imu",
+           "stereo_extrinsic"]

@@ -1,4 +1,5 @@
-"""The ``[sensors]`` table of the scene TOML: which depth, stereo and IMU models a sequence gets.
+"""The ``[sensors]`` table of the scene TOML: which depth, stereo, IMU and colour camera models a
+sequence gets.
 
 ```toml
 [sensors]
@@ -10,6 +11,11 @@ imu = "euroc"                # none | euroc | tumvi | ideal
 noise_scale = 2.0
 [sensors.imu_params]         # optional: override numbers of the chosen IMU preset
 rate_hz = 400.0
+[sensors.camera]             # optional: the colour camera's photometric model (default: ideal)
+model = "d435"               # ideal | d435 | zed2 | phone
+read_noise_e = 3.0           # optional: override numbers of the chosen camera preset
+jpeg = true
+jpeg_quality = 80
 ```
 
 An override that is not a parameter of the chosen model is a :class:`ConfigError` naming the key.
@@ -23,7 +29,8 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from mvrope.errors import ConfigError
-from sim.sensors import resolve_depth_params, resolve_imu_params
+from sim.sensors import resolve_camera_params, resolve_depth_params, resolve_imu_params
+from sim.sensors.camera_model import CAMERA_KEY, CAMERA_MODEL_NAMES
 
 DEPTH_MODEL_NAMES: tuple[str, ...] = ("ideal", "structure", "kinect", "zed")
 IMU_PRESET_NAMES: tuple[str, ...] = ("none", "euroc", "tumvi", "ideal")
@@ -92,6 +99,37 @@ class ImuParamsTable:
 
 
 @dataclass(frozen=True)
+class CameraTable:
+    """``[sensors.camera]``: the colour camera preset (``model``) and overrides of its parameters;
+    None keeps the preset's value. Parameters and units as in
+    :class:`sim.sensors.camera_model.CameraModelParams`: full_well_e, read_noise_e (electrons), gain,
+    adc_bits, bayer, demosaic, tone_curve, gamma, jpeg, jpeg_quality.
+    """
+
+    model: str = "ideal"
+    full_well_e: float | None = None
+    read_noise_e: float | None = None
+    gain: float | None = None
+    adc_bits: int | None = None
+    bayer: bool | None = None
+    demosaic: str | None = None
+    tone_curve: str | None = None
+    gamma: float | None = None
+    jpeg: bool | None = None
+    jpeg_quality: int | None = None
+
+    def given(self) -> dict:
+        """The parameter overrides that are set: name -> value (``model`` is not one)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name != "model" and getattr(self, f.name) is not None}
+
+    @property
+    def is_default(self) -> bool:
+        """The ideal camera with nothing set: what an absent table means."""
+        return self == CameraTable()
+
+
+@dataclass(frozen=True)
 class SensorsConfig:
     """The sensors of a generated sequence (see the module docstring for the TOML form)."""
 
@@ -101,17 +139,22 @@ class SensorsConfig:
     imu: str = "none"
     depth_params: DepthParamsTable = field(default_factory=DepthParamsTable)
     imu_params: ImuParamsTable = field(default_factory=ImuParamsTable)
+    camera: CameraTable = field(default_factory=CameraTable)
 
     def __post_init__(self):
         if self.depth not in DEPTH_MODEL_NAMES:
             raise ConfigError(f"sensors.depth: expected one of {', '.join(DEPTH_MODEL_NAMES)}, got {self.depth!r}")
         if self.imu not in IMU_PRESET_NAMES:
             raise ConfigError(f"sensors.imu: expected one of {', '.join(IMU_PRESET_NAMES)}, got {self.imu!r}")
+        if self.camera.model not in CAMERA_MODEL_NAMES:
+            raise ConfigError(f"{CAMERA_KEY}.model: expected one of {', '.join(CAMERA_MODEL_NAMES)}, "
+                              f"got {self.camera.model!r}")
         if not self.stereo_baseline_m > 0:
             raise ConfigError(f"sensors.stereo_baseline_m must be > 0, got {self.stereo_baseline_m}")
         # Resolving the models validates the overrides (unknown for the model, out of range).
         resolve_depth_params(self)
         resolve_imu_params(self)
+        resolve_camera_params(self)
 
     @property
     def writes_stereo(self) -> bool:
@@ -119,6 +162,10 @@ class SensorsConfig:
         return self.stereo or self.depth == "zed"
 
     def to_table(self) -> dict:
-        """The TOML/JSON form, overrides that are not set left out (so it reads back equal)."""
-        return {"depth": self.depth, "stereo": self.stereo, "stereo_baseline_m": self.stereo_baseline_m,
-                "imu": self.imu, "depth_params": self.depth_params.given(), "imu_params": self.imu_params.given()}
+        """The TOML/JSON form, overrides that are not set left out (so it reads back equal); no
+        "camera" for the ideal camera, so that such sequences stay as they were before it existed."""
+        table = {"depth": self.depth, "stereo": self.stereo, "stereo_baseline_m": self.stereo_baseline_m,
+                 "imu": self.imu, "depth_params": self.depth_params.given(), "imu_params": self.imu_params.given()}
+        if not self.camera.is_default:
+            table["camera"] = {"model": self.camera.model, **self.camera.given()}
+        return table

@@ -177,8 +177,26 @@ def test_ablation_of_the_imu_noise_keeps_the_exact_readings(tmp_path, scene_file
     assert a["imu_gt.csv"] == b["imu_gt.csv"] and a["imu.csv"] != b["imu.csv"]
 
 
+def test_ablation_of_the_camera_read_noise_changes_only_the_colour_images(tmp_path, scene_file):
+    out = tmp_path / "sweep"
+    assert mvrope_main(["ablate", "--out", str(out), "--scene", str(scene_file), "--frames", "2", "--camera", "d435",
+                        "--param", "camera.read_noise_e", "--values", "0,20", "--no-progress"]) == 0
+    names = json.loads((out / "ablation.json").read_text())["sequences"]
+    quiet, noisy = (SequenceFolder(out / n) for n in names)
+    assert [s.meta["sensors"]["camera"]["params"]["read_noise_e"] for s in (quiet, noisy)] == [0, 20]
+    a, b = digest(quiet.path), digest(noisy.path)
+    assert a["0000_color.png"] != b["0000_color.png"]
+    for name in ("0000_depth.png", "0000_mask.png", "groundtruth.txt", "objects.json"):
+        assert a[name] == b[name]
+    # 20 e- of read noise on a ~4,300/4 e- white level: the dark end of the image gets visibly noisier
+    dark = quiet.frame(0).color_rgb.astype(float) < 60
+    diff = quiet.frame(0).color_rgb.astype(float) - noisy.frame(0).color_rgb.astype(float)
+    assert np.std(diff[dark]) > 2.0
+
+
 @pytest.mark.parametrize("args, named", [
     (["--param", "depth.noise_scale", "--values", "1,-2", "--depth-sensor", "structure"], "noise_scale"),
+    (["--param", "camera.read_noise_e", "--values", "1,-2", "--camera", "d435"], "read_noise_e"),
     (["--param", "depth.noise_scale", "--values", "1"], "'ideal' depth model"),
     (["--param", "depth.colour", "--values", "1"], "depth.colour"),
     (["--param", "imu.rate_hz", "--values", "100,20", "--imu", "euroc"], "below the camera's 30 fps"),

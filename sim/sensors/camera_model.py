@@ -1,0 +1,289 @@
+"""The colour camera's photometric sensor model: electrons, shot and read noise, gain, raw ADC,
+optional RGGB Bayer mosaic and demosaicing, a tone curve, 8-bit output, optional JPEG (issue 15).
+
+Input is the renderer's 8-bit colour image. Its shader (``sim/render/shaders/lit_fast.frag``)
+encodes linear light as sqrt, so ``(value / 255) ** 2`` is the linear signal, read here as the
+fraction of the raw full scale: the scene is taken as correctly exposed, white at the ADC's full
+scale. At analogue gain G the ADC's full scale is ``full_well_e / G`` electrons (G = 1: the ADC
+saturates with the well; ISO = base ISO x G), so a higher gain means fewer electrons for the same
+image brightness, hence more noise. The chain (EMVA 1288 release 4.0 linear camera model):
+
+    mean electrons   mu_e = s * full_well_e / G                      s: linear signal in [0, 1]
+    electrons        e = Poisson(mu_e) + Normal(0, read_noise_e^2)   per photosite
+    raw              raw = clip(round(e * K), 0, 2^adc_bits - 1)     K = (2^adc_bits - 1) G / full_well_e DN/e-
+    colour           demosaic(raw) when bayer (OpenCV, on the uint16 raw)
+    tone, output     round(255 * tone(raw / (2^adc_bits - 1)))       sRGB (IEC 61966-2-1) or x^(1/gamma)
+    compression      JPEG encode and decode at jpeg_quality (OpenCV / libjpeg) when jpeg
+
+Noise of a flat patch at linear signal s, in output DN (delta method through the tone curve):
+``var = (255 tone'(s))^2 (G / full_well_e)^2 (mu_e + read_noise_e^2) + raw and 8-bit rounding``.
+
+Randomness: one generator per image (``sim.sensors.sensor_rng``); Poisson then Gaussian draws,
+each over the whole image (or mosaic) in C order, so a seed gives the same image on every run.
+The ``ideal`` camera is no model at all: the rendered image unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mvrope.errors import ConfigError
+
+CAMERA_KEY = "sensors.camera"
+
+RENDER_GAMMA = 2.0
+"""The renderer's output encoding: lit_fast.frag writes sqrt(linear colour) (gamma 2)."""
+
+TONE_CURVES: tuple[str, ...] = ("srgb", "gamma")
+DEMOSAIC_METHODS: tuple[str, ...] = ("bilinear", "ea")
+"""OpenCV demosaicing of a 16-bit raw: bilinear, or edge-aware (``_EA``). VNG takes 8-bit input only,
+which would quantise the linear raw far more coarsely than the sensor's ADC, so it is left out."""
+
+# The standard RGGB layout (top-left 2x2: R G / G B) is what OpenCV calls "BayerBG": its codes name
+# the pattern by the second row's second and third pixels. Checked by the flat-colour test.
+_DEMOSAIC_CODES = {"bilinear": cv2.COLOR_BayerBG2RGB, "ea": cv2.COLOR_BayerBG2RGB_EA}
+
+
+@dataclass(frozen=True)
+class CameraModelParams:
+    """Photometric parameters of a colour camera (EMVA 1288 terms).
+
+    full_well_e : saturation capacity of a photosite (electrons), > 0
+    read_noise_e : temporal dark noise, input-referred at the set gain (electrons rms), >= 0
+    gain : analogue gain (dimensionless, > 0); 1 = the ADC's full scale equals the full well
+    adc_bits : raw bit depth of the ADC (8..16)
+    bayer : sample an RGGB colour filter mosaic, one channel per photosite, then demosaic
+    demosaic : "bilinear" | "ea" (OpenCV edge-aware), used when bayer
+    tone_curve : "srgb" (IEC 61966-2-1) | "gamma" (output = linear^(1/gamma))
+    gamma : exponent of the "gamma" tone curve (> 0; 1 = linear output)
+    jpeg : JPEG-compress the 8-bit output (a stand-in for a lossy video codec)
+    jpeg_quality : libjpeg quality, 1..100, used when jpeg
+    """
+
+    full_well_e: float = 10000.0
+    read_noise_e: float = 0.0
+    gain: float = 1.0
+    adc_bits: int = 12
+    bayer: bool = False
+    demosaic: str = "bilinear"
+    tone_curve: str = "srgb"
+    gamma: float = 2.2
+    jpeg: bool = False
+    jpeg_quality: int = 95
+
+    def __post_init__(self):
+        def fail(key, problem):
+            raise ConfigError(f"{CAMERA_KEY}.{key} must be {problem}, got {getattr(self, key)!r}")
+
+        for key in ("full_well_e", "read_noise_e", "gain", "gamma"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                fail(key, "a finite number")
+        if not self.full_well_e > 0:
+            fail("full_well_e", "> 0 electrons")
+        if not self.read_noise_e >= 0:
+            fail("read_noise_e", ">= 0 electrons")
+        if not self.gain > 0:
+            fail("gain", "> 0")
+        if not self.gamma > 0:
+            fail("gamma", "> 0")
+        for key, low, high in (("adc_bits", 8, 16), ("jpeg_quality", 1, 100)):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+                fail(key, f"an integer in {low}..{high}")
+        for key in ("bayer", "jpeg"):
+            if not isinstance(getattr(self, key), bool):
+                fail(key, "true or false")
+        if self.demosaic not in DEMOSAIC_METHODS:
+            fail("demosaic", f"one of {', '.join(DEMOSAIC_METHODS)}")
+        if self.tone_curve not in TONE_CURVES:
+            fail("tone_curve", f"one of {', '.join(TONE_CURVES)}")
+
+    @property
+    def raw_max_dn(self) -> int:
+        """The ADC's full-scale code (DN)."""
+        return (1 << self.adc_bits) - 1
+
+    @property
+    def white_level_e(self) -> float:
+        """Electrons at the ADC's full scale at this gain (electrons)."""
+        return self.full_well_e / self.gain
+
+
+# Device presets. The sensors' own datasheets (OV2740, OV4689) are under NDA, so the noise figures are
+# estimates from public figures of comparable pixels; each line says which.
+CAMERA_PRESETS: dict[str, CameraModelParams] = {
+    # Intel RealSense D435 colour camera: OmniVision OV2740, 1.4 um pixels, 10-bit RAW, f/2.0, rolling
+    # shutter (Intel D400-series datasheet, colour sensor table).
+    "d435": CameraModelParams(
+        full_well_e=4300.0,    # estimate: OmniVision's 1.4 um OV5647 pixel, 4.3 ke- (OV5647 product brief)
+        read_noise_e=2.5,      # estimate: small-pixel BSI CMOS at moderate gain, 2-3 e- rms
+        gain=4.0,              # estimate: 12 dB for indoor tabletop light (~300 lx) at 33 ms and f/2.0
+        adc_bits=10,           # datasheet: 10-bit RAW RGB
+        bayer=True,            # a Bayer colour sensor, demosaiced by the D4 vision processor's ISP
+        demosaic="ea",         # estimate: the ISP's algorithm is not published; edge-aware, not bilinear
+        tone_curve="srgb",     # estimate: the ISP's tone map is not published; sRGB-encoded video
+        jpeg=False),           # streamed uncompressed (YUY2 / RGB8) over USB 3
+    # Stereolabs ZED 2: two OmniVision OV4689, 2 um pixels (Stereolabs support, "readout time of the
+    # ZED 2"), f/1.8 (ZED 2 datasheet); both images of the pair get these numbers.
+    "zed2": CameraModelParams(
+        full_well_e=8800.0,    # estimate: the 1.4 um pixel's 4.3 ke- scaled by pixel area (2 / 1.4)^2
+        read_noise_e=2.5,      # estimate: as for the D435's sensor, same process generation
+        gain=3.2,              # estimate: the D435's 4.0 times (1.8 / 2.0)^2 for the faster lens
+        adc_bits=10,           # OV4689 product brief: 10-bit RAW output
+        bayer=True,
+        demosaic="ea",         # estimate, as for the D435
+        tone_curve="srgb",     # estimate
+        jpeg=False),           # side-by-side uncompressed video over USB 3 (ZED 2 datasheet)
+    # A smartphone's main camera recording video: 1.4 um class stacked BSI sensor (e.g. Sony IMX363),
+    # small lens, short exposures and a lossy codec.
+    "phone": CameraModelParams(
+        full_well_e=4500.0,    # estimate: 1.4 um pixel, as above with a newer process
+        read_noise_e=1.8,      # estimate: stacked BSI sensors reach 1.5-2 e- rms
+        gain=8.0,              # estimate: indoor video at ISO 400-800 against a base ISO of 50-100
+        adc_bits=10,           # estimate: 10-bit readout at video rates
+        bayer=True,
+        demosaic="ea",         # estimate
+        tone_curve="srgb",     # sRGB / BT.709 output
+        jpeg=True,
+        jpeg_quality=85),      # estimate: a stand-in for H.264/HEVC at ~15 Mbit/s, 1080p30
+}
+
+CAMERA_SOURCES: dict[str, str] = {
+    "ideal": "rendered colour image, no sensor model",
+    "d435": "Intel RealSense D400 datasheet (OV2740, 1.4 um, 10-bit RAW, f/2.0); noise figures estimated "
+            "from OmniVision's 1.4 um OV5647 (4.3 ke- full well)",
+    "zed2": "Stereolabs (2x OV4689, 2 um, f/1.8); full well scaled from 1.4 um by pixel area, noise estimated",
+    "phone": "1.4 um stacked BSI smartphone sensor (Sony IMX363 class); all numbers estimated, JPEG as "
+             "a stand-in for the video codec",
+}
+
+CAMERA_MODEL_NAMES: tuple[str, ...] = ("ideal", *CAMERA_PRESETS)
+
+
+# ----------------------------------------------------------------------------- the chain's steps
+
+
+_RENDER_LINEAR = (np.arange(256, dtype=np.float64) / 255.0) ** RENDER_GAMMA
+"""Linear signal of each 8-bit rendered value."""
+
+
+def linear_from_render(color_rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 rendered image -> (H, W, 3) float64 linear signal in [0, 1] (1 = raw full scale)."""
+    return _RENDER_LINEAR[np.asarray(color_rgb, dtype=np.uint8)]
+
+
+def mosaic_rggb(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) image -> (H, W) RGGB mosaic: R at (even row, even col), B at (odd, odd), G elsewhere."""
+    out = image[..., 1].copy()
+    out[0::2, 0::2] = image[0::2, 0::2, 0]
+    out[1::2, 1::2] = image[1::2, 1::2, 2]
+    return out
+
+
+def expose(signal: np.ndarray, params: CameraModelParams, rng: np.random.Generator) -> np.ndarray:
+    """Linear signal (any shape, [0, 1]) -> collected electrons (float64, same shape): Poisson shot
+    noise on the mean ``signal * white_level_e``, then Gaussian read noise (electrons rms)."""
+    mean_e = np.clip(signal, 0.0, 1.0) * params.white_level_e
+    electrons = rng.poisson(mean_e).astype(np.float64)
+    if params.read_noise_e > 0:
+        electrons += rng.normal(0.0, params.read_noise_e, size=electrons.shape)
+    return electrons
+
+
+def digitise(electrons: np.ndarray, params: CameraModelParams) -> np.ndarray:
+    """Electrons -> uint16 raw DN: times the conversion gain, rounded, clipped to [0, 2^adc_bits - 1]
+    (the clip at the top is the saturation of the ADC, at ``white_level_e``)."""
+    raw = np.rint(electrons * (params.raw_max_dn / params.white_level_e))
+    return np.clip(raw, 0, params.raw_max_dn).astype(np.uint16)
+
+
+def demosaic_rggb(raw: np.ndarray, method: str) -> np.ndarray:
+    """(H, W) uint16 RGGB mosaic -> (H, W, 3) uint16 RGB, same DN scale (OpenCV demosaicing)."""
+    return cv2.cvtColor(raw, _DEMOSAIC_CODES[method])
+
+
+def tone_curve(x: np.ndarray, params: CameraModelParams) -> np.ndarray:
+    """Linear [0, 1] -> encoded [0, 1]: sRGB (IEC 61966-2-1) or x^(1/gamma)."""
+    x = np.clip(x, 0.0, 1.0)
+    if params.tone_curve == "gamma":
+        return x ** (1.0 / params.gamma)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1.0 / 2.4) - 0.055)
+
+
+def quantise_8bit(encoded: np.ndarray) -> np.ndarray:
+    """Encoded [0, 1] -> uint8 (0..255), rounded to nearest."""
+    return np.clip(np.rint(encoded * 255.0), 0, 255).astype(np.uint8)
+
+
+def output_lut(params: CameraModelParams) -> np.ndarray:
+    """(2^adc_bits,) uint8: the 8-bit output of each raw code, ``quantise_8bit(tone_curve(raw / max))``
+    (a table, as an ISP's tone map is: the same numbers as the formula, at a lookup's cost)."""
+    return quantise_8bit(tone_curve(np.arange(params.raw_max_dn + 1) / params.raw_max_dn, params))
+
+
+def jpeg_round_trip(color_rgb: np.ndarray, quality: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB encoded as JPEG at ``quality`` (1..100, OpenCV defaults otherwise: 4:2:0
+    chroma) and decoded again."""
+    ok, data = cv2.imencode(".jpg", cv2.cvtColor(color_rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("OpenCV could not encode a JPEG")
+    return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def apply_camera_model(color_rgb: np.ndarray, params: CameraModelParams, rng: np.random.Generator) -> np.ndarray:
+    """(H, W, 3) uint8 rendered image -> (H, W, 3) uint8 image as the camera of ``params`` records it
+    (module docstring for the chain). Draws all its randomness from ``rng``."""
+    signal = linear_from_render(color_rgb)
+    if params.bayer:
+        signal = mosaic_rggb(signal)
+    raw = digitise(expose(signal, params, rng), params)
+    if params.bayer:
+        raw = demosaic_rggb(raw, params.demosaic)
+    out = output_lut(params)[raw]
+    if params.jpeg:
+        out = jpeg_round_trip(out, params.jpeg_quality)
+    return out
+
+
+# ----------------------------------------------------------------------------- the model a rig carries
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """The colour camera of a sequence: a preset name and its parameters (None for ``ideal``)."""
+
+    name: str = "ideal"
+    params: CameraModelParams | None = None
+
+    def __post_init__(self):
+        if self.name not in CAMERA_MODEL_NAMES:
+            raise ConfigError(f"{CAMERA_KEY}.model: expected one of {', '.join(CAMERA_MODEL_NAMES)}, got {self.name!r}")
+        if (self.name == "ideal") != (self.params is None):
+            raise ValueError("the ideal camera has no parameters, every other one has")
+
+    @property
+    def is_ideal(self) -> bool:
+        return self.params is None
+
+    def apply(self, color_rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """(H, W, 3) uint8 rendered image -> the recorded one; the ideal camera returns an equal copy."""
+        if self.params is None:
+            return np.array(color_rgb, dtype=np.uint8, copy=True)
+        return apply_camera_model(color_rgb, self.params, rng)
+
+    def describe(self) -> dict:
+        """For sequence.json "sensors": model name, every parameter, and where the numbers come from."""
+        out = {"model": self.name, "params": dataclasses.asdict(self.params) if self.params else {},
+               "source": CAMERA_SOURCES[self.name]}
+        if self.params is not None:
+            out["white_level_e"] = self.params.white_level_e
+        return out
+
+
+IDEAL_CAMERA = CameraModel()
