@@ -17,15 +17,23 @@ MAX_SHIPPED_BYTES = 20 * 2**20
 """Issue 12: the checkpoint in the repository stays under 20 MB."""
 MEAN_ERROR_BOUND = 0.03
 """Mean |NOCS error| per instance (box diagonals) on the held-out scene below: the shipped
-checkpoint measured 0.022 (15 instances; the one before it 0.029), an untrained network 0.31. A
+checkpoint measured 0.020 (15 instances; the ones before it 0.022 and 0.029), an untrained network 0.31. A
 retrained checkpoint that lands more than a third worse than the shipped one fails here."""
+SHIPPED_SEGMENTATION_CHANNELS = 24
+"""The shipped checkpoint carries the instance-segmentation head (scripts/train_segmenter.sh)."""
+MASK_AP50_BOUND = 60.0
+"""COCO mask AP50 (%) of the shipped segmentation head on the held-out scene below, instances of
+MIN_INSTANCE_PIXELS or more: the mean over its four classes, so each counts 25 points. Measured
+75.0 (bottle, bowl and camera 100, the can 0: read as a bottle, the head's known confusion); a head
+that loses one more class, or much of two, fails."""
 
 
 def test_shipped_checkpoint_is_small_and_is_the_documented_network():
     path = shipped_checkpoint_path()
     assert path.is_file() and path.stat().st_size < MAX_SHIPPED_BYTES
     predictor = NocsPredictor.load(device="cpu")
-    assert predictor.config == NocsNetConfig()
+    assert predictor.config == NocsNetConfig(segmentation_channels=SHIPPED_SEGMENTATION_CHANNELS)
+    assert predictor.can_segment
     assert predictor.info["steps"] > 0 and "single_view" in predictor.info["scores"]
 
 
@@ -82,3 +90,24 @@ def test_an_untrained_network_is_far_outside_the_bound(held_out_sequence):
     error, _ = _mean_error(NocsPredictor(NocsNet(NocsNetConfig())), held_out_sequence)
     print(f"untrained: mean |NOCS error| {error:.4f}")
     assert error > 2 * MEAN_ERROR_BOUND
+
+
+def test_shipped_segmenter_finds_held_out_instances(held_out_sequence):
+    from mvrope.eval.mask_ap import MaskAP
+    from training.nocs_dataset import MIN_INSTANCE_PIXELS
+
+    predictor = NocsPredictor.load(device="cpu")
+    scores = MaskAP()
+    for index in range(len(held_out_sequence)):
+        frame = held_out_sequence.frame(index)
+        instances, nocs = predictor.segment_and_predict(frame.color_rgb, frame.depth_m)
+        truth = [(frame.mask == i.inst_id, i.class_id) for i in frame.instances]
+        truth = [(m, c) for m, c in truth if m.sum() >= MIN_INSTANCE_PIXELS]
+        predicted = [instances.mask == i for i in instances.instance_ids]
+        scores.add([m for m, _ in truth], [c for _, c in truth], predicted, instances.class_ids, instances.scores)
+        on = np.isin(instances.mask, instances.instance_ids)
+        assert np.isfinite(nocs[on]).all() and np.isnan(nocs[~on]).all()
+    summary = scores.summary()
+    print(f"mask AP50 {summary['ap50']:.1f}, AP {summary['ap']:.1f} over {summary['n_gt']} instances; "
+          f"per class {summary['per_class']}")
+    assert summary["n_gt"] >= 10 and summary["ap50"] > MASK_AP50_BOUND

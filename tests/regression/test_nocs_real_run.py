@@ -28,7 +28,7 @@ CENTRE_ERROR_M = 0.10
 """Every true instance of every keyframe has a prediction of its class within 10 cm of its centre,
 in that keyframe's camera frame: a missed, swapped or misplaced object fails. The bound is the
 recording tests' (tests/regression/test_recording_runs.py). Measured (seed 5, 16 keyframes, the
-shipped predictor): worst bottle 3.4 mm, bowl 2.5 mm, can 7.2 mm, camera 83 mm, the predictor's
+shipped predictor): worst bottle 4.6 mm, bowl 1.9 mm, can 6.2 mm, camera 87 mm, the predictor's
 weakest class; a predictor that misreads the camera by more than its box half-size fails."""
 EXTENTS_TOL = 1e-9
 """The reader normalises the release's metric extents to unit diagonal, as the generator's

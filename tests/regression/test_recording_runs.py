@@ -28,9 +28,9 @@ ATE_M = 0.005
 5000 units per metre quantises to 0.2 mm, far below that."""
 CENTRE_ERROR_M = 0.10
 """Every generated object is found, of its class, within 10 cm of its true centre: a missed, swapped
-or misplaced object fails. Measured with the shipped predictor: the camera 8.0 cm (7.5 cm with the
-one before; the camera's NOCS map is still poor), bowl, bottle and can 3-7 mm; tighten as the
-predictor improves."""
+or misplaced object fails. Measured with the shipped predictor: the camera 7.9 cm (8.0 and 7.5 cm
+with the ones before; the camera's NOCS map is still poor), bowl, bottle and can 2-6 mm; tighten as
+the predictor improves."""
 
 
 def write_tum_rgbd(sequence_dir, out):
@@ -93,3 +93,35 @@ def test_tum_recording_with_a_mask_folder_runs_the_whole_pipeline(recording, cap
     print("nearest fused object per generated one (m, class, true class):", nearest)
     assert all(d < CENTRE_ERROR_M and found == true for d, found, true in nearest), nearest
 
+
+
+PREDICTED_CENTRE_ERROR_M = CENTRE_ERROR_M
+"""With no masks at all the shipped segmentation head finds the objects: every generated one within
+the same 10 cm of a fused object. Measured: bowl 2.3 mm, bottle 4.9 mm, can 11 mm, camera 29 mm."""
+SEGMENTER_CLASSES = pytest.mark.xfail(strict=True, reason=(
+    "the shipped segmentation head finds every object here but names two wrongly: the camera as a "
+    "laptop and the can as a bottle (its per-pixel category IoU is 0.41 against 0.83 for foreground; "
+    "mask AP50 for cans 4.7 on 400 held-out views, benchmarks/bench_segmenter.py)"))
+
+
+@pytest.fixture(scope="module")
+def predicted_run(recording):
+    root, tum, _ = recording
+    out = root / "out-predicted"
+    assert mvrope_main(["run", str(tum), "--out", str(out), "--no-progress"]) == 0
+    return out, nearest_fused_objects(out, root / "generated")
+
+
+def test_tum_recording_without_masks_runs_on_the_shipped_segmenter(predicted_run):
+    out, nearest = predicted_run
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["config"]["masks"] == "auto" and metrics["config"]["masks_used"] == "predicted"
+    assert metrics["trajectory"]["ate_rmse_m"] < ATE_M
+    print("predicted masks: nearest fused object per generated one (m, class, true class):", nearest)
+    assert all(d < PREDICTED_CENTRE_ERROR_M for d, _, _ in nearest), nearest
+
+
+@SEGMENTER_CLASSES
+def test_the_shipped_segmenter_names_every_object_of_the_recording_rightly(predicted_run):
+    _, nearest = predicted_run
+    assert all(found == true for _, found, true in nearest), nearest
