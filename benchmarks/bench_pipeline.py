@@ -79,25 +79,17 @@ def generate_scenes(preset: str, first_seed: int, n: int, frames: int, root: Pat
     return scenes
 
 
-def imu_scale_error_pct(run) -> float | None:
-    """|Sim(3) scale of the SLAM trajectory against the truth - 1| (%), None without truth."""
-    from mvrope.eval.trajectory_metrics import trajectory_metrics
-
-    result = run.result
-    if result.T_world_cam_gt is None or len(result.frame_indices) < 3:
-        return None
-    return 100 * abs(trajectory_metrics(result.T_world_cam_gt, result.T_world_cam, "sim3").scale - 1)
-
-
 def run_record(seed: int, run) -> dict:
     """What the report keeps of one run."""
+    from mvrope.noise_sweep import point_metrics
+
     m = run.evaluation.metrics
     slam = m.get("slam") or {}
     bound = slam.get("scale_sigma_rel")
     return {"seed": seed, "n_frames": slam.get("n_frames"), "n_keyframes": m["n_keyframes"],
             "n_objects": m["n_objects"], "timings_s": m["timings_s"], "slam_timings_s": slam.get("timings_s", {}),
             "ate_mm": 1000 * m["trajectory"]["ate_rmse_m"] if "trajectory" in m else None,
-            "scale_error_pct": imu_scale_error_pct(run),
+            "scale_error_pct": point_metrics(run)["scale_error_pct"],  # |Sim(3) scale - 1| (%)
             "scale_bound_pct": None if bound is None else 100 * bound,
             "frames_not_integrated": len(slam.get("frames_not_integrated") or []),
             "objects_summary": m.get("objects_summary")}
