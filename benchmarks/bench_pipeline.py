@@ -34,14 +34,13 @@ from pathlib import Path
 import numpy as np
 
 from mvrope.eval.nocs_eval import TABLE_KEYS
+from mvrope.slam.imu_scale_bound import imu_scale_criterion
 
 GOALS_DEPTH = {"iou50": 95.0, "5deg2cm": 45.0, "10deg5cm": 85.0}
 PAPER_REAL275 = {"iou50": 93.6, "5deg2cm": 31.4, "10deg5cm": 73.7}
 """The MV-ROPE paper's REAL275 row (depth scale), which the goals are set above."""
 WITHIN_POINTS = 5.0
 WITHIN_KEYS = ("iou50", "10deg5cm")
-IMU_SIGMAS = 3.0
-IMU_TIGHT_BOUND_PCT, IMU_TIGHT_ERROR_PCT = 0.33, 1.0
 SENSORS = {"depth": "structure", "stereo": True, "imu": "euroc"}
 """Every scale factor's sensor in one recording, as the demo records it."""
 
@@ -156,9 +155,8 @@ def checks(report: dict) -> list[tuple[str, bool]]:
             if err is None or bound is None:
                 out.append((f"imu seed {r['seed']}: no scale bound or no truth", False))
                 continue
-            holds = err <= IMU_SIGMAS * bound and (bound >= IMU_TIGHT_BOUND_PCT or err < IMU_TIGHT_ERROR_PCT)
-            out.append((f"imu seed {r['seed']}: |scale error| {err:.2f} % vs {IMU_SIGMAS:.0f} x bound "
-                        f"{IMU_SIGMAS * bound:.2f} %", holds))
+            holds, statement = imu_scale_criterion(err / 100, bound / 100)
+            out.append((f"imu seed {r['seed']}: {statement}", holds))
     return out
 
 

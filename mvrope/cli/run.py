@@ -50,6 +50,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (0)")
     p.add_argument("--loss", choices=("l2", "huber", "gnc"), default="gnc",
                    help="pose-graph loss: l2, huber, gnc (robust to many outliers; default)")
+    p.add_argument("--min-views", type=int, default=1, metavar="N",
+                   help="report an object only when N or more views were posed with its class (1: all)")
     p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -62,7 +64,7 @@ def build_config(args):
 
     oracles = set(args.oracle)
     try:
-        fusion = FusionConfig(pose_graph=PoseGraphConfig(loss=args.loss))
+        fusion = FusionConfig(pose_graph=PoseGraphConfig(loss=args.loss), min_views=args.min_views)
         return RunConfig(oracle_poses="poses" in oracles, oracle_depth="depth" in oracles,
                          oracle_nocs="nocs" in oracles, masks=args.masks, keyframe_every=args.keyframe_every,
                          seed=args.seed, fusion=fusion, scale=args.scale, slam_profile=args.slam_profile,

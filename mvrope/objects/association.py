@@ -40,13 +40,19 @@ class AssociationConfig:
         camera step keeps an object's IoU well above it);
     iou_kind : mask (pixel IoU) | box (bounding-box IoU, as the paper);
     iou_window : keyframes back whose observations of a track are compared;
-    reid_gate_fraction : 3D re-identification gate, a fraction of the box diagonal (m / m).
+    reid_gate_fraction : 3D re-identification gate, a fraction of the box diagonal (m / m);
+    iou_ignores_class : the IoU stage matches an observation to a track whatever their labels
+        (a predicted label flips between views, a mask overlapping a recent one by 0.3 or more is
+        the same object all the same: on the cluttered preset with predicted masks, gating on the
+        label split 12 objects into 71 tracks); the 3D re-identification always requires the
+        track's class. The track's class is the vote of its views (:attr:`Track.class_id`).
     """
 
     iou_threshold: float = 0.3
     iou_kind: str = "mask"
     iou_window: int = 3
     reid_gate_fraction: float = 0.5
+    iou_ignores_class: bool = True
 
     def __post_init__(self):
         if not 0 < self.iou_threshold <= 1:
@@ -95,19 +101,34 @@ def mask_box_and_crop(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return box, np.array(mask[box[1]:box[3], box[0]:box[2]], dtype=bool)
 
 
+def class_vote(observations: Sequence[ObjectObservation]) -> int:
+    """The class id with the largest summed segmentation score over the observations (ties: the
+    one seen first)."""
+    votes: dict[int, float] = {}
+    for obs in observations:
+        votes[obs.class_id] = votes.get(obs.class_id, 0.0) + obs.score
+    return max(votes, key=votes.get)
+
+
 @dataclass
 class Track:
     """One object's association state. recent : its observations, newest last, within the window;
-    centres_world : (m) box centres of its posed views; diagonals_m : their box diagonals;
-    estimate : (centre (3,), diagonal) from the pose graph, or None."""
+    centres_world : (m) box centres of its posed views of the track's class; diagonals_m : their
+    box diagonals; estimate : (centre (3,), diagonal) from the pose graph, or None; votes : summed
+    segmentation score per class id over all its views."""
 
     track_id: int
-    class_id: int
     last_keyframe: int
     recent: list[ObjectObservation] = field(default_factory=list)
     centres_world: list[np.ndarray] = field(default_factory=list)
     diagonals_m: list[float] = field(default_factory=list)
     estimate: tuple[np.ndarray, float] | None = None
+    votes: dict[int, float] = field(default_factory=dict)
+
+    @property
+    def class_id(self) -> int:
+        """The class of the largest summed score over the views so far (ties: the first seen)."""
+        return max(self.votes, key=self.votes.get)
 
     def position(self) -> tuple[np.ndarray, float] | None:
         """(centre (3,) m, diagonal m) of the fused object, or None when no view had a pose."""
@@ -154,7 +175,7 @@ class InstanceAssociator:
             cost = np.full((n_obs, len(live)), _FORBIDDEN)
             for i, obs in enumerate(observations):
                 for j, track in enumerate(live):
-                    if track.class_id != obs.class_id:
+                    if not cfg.iou_ignores_class and track.class_id != obs.class_id:
                         continue
                     iou = max(self._iou(obs, old) for old in track.recent)
                     if iou >= cfg.iou_threshold:
@@ -190,13 +211,14 @@ class InstanceAssociator:
         for i, obs in enumerate(observations):
             if assigned[i] is None:
                 assigned[i] = self._next_id
-                self.tracks[self._next_id] = Track(self._next_id, obs.class_id, keyframe)
+                self.tracks[self._next_id] = Track(self._next_id, keyframe)
                 self._next_id += 1
             track = self.tracks[assigned[i]]
             obs = replace(obs, track_id=track.track_id)
             track.last_keyframe = keyframe
             track.recent.append(obs)
-            if obs.has_pose:
+            track.votes[obs.class_id] = track.votes.get(obs.class_id, 0.0) + obs.score
+            if obs.has_pose and obs.class_id == track.class_id:
                 track.centres_world.append(_world_centre(obs, T_world_cam))
                 track.diagonals_m.append(obs.scale_m)
             out.append(obs)

@@ -44,17 +44,23 @@ sees part of the object), then scaled to the unit diagonal of the NOCS box."""
 class FusionConfig:
     """max_points : pixels per registration (a seeded random subset beyond that: 4,000 points fix a
     pose far below the sensor noise and keep registration at a few ms); incremental : run ISAM2
-    as keyframes arrive (its estimates re-identify objects); otherwise only the final batch solve."""
+    as keyframes arrive (its estimates re-identify objects); otherwise only the final batch solve;
+    min_views : fewest views an object needs, posed with its class, to be reported (1: all; on the
+    cluttered preset with predicted masks 2 drops 16 of 62 objects, spurious instances of the
+    segmenter, and one true object seen in one keyframe: the mAP hardly moves, see the README)."""
 
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     association: AssociationConfig = field(default_factory=AssociationConfig)
     pose_graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
     max_points: int = 4000
     incremental: bool = True
+    min_views: int = 1
 
     def __post_init__(self):
         if self.max_points < 4:
             raise ConfigError(f"fusion.max_points must be >= 4, got {self.max_points}")
+        if self.min_views < 1:
+            raise ConfigError(f"fusion.min_views must be >= 1, got {self.min_views}")
 
 
 @dataclass(frozen=True)
@@ -170,7 +176,7 @@ class ObjectFusion:
         self._T_world_cam[keyframe.index] = np.array(keyframe.T_world_cam, dtype=np.float64)
         self._observations.extend(observations)
         if self._incremental is not None:
-            edges = [object_edge(o) for o in observations if o.has_pose]
+            edges = [object_edge(o) for o in observations if self._is_edge(o)]
             try:
                 self._incremental.add_keyframe(keyframe.index, keyframe.T_world_cam, edge, edges)
             except RuntimeError as exc:  # gtsam's indeterminant system: keep going with the batch solve
@@ -191,9 +197,18 @@ class ObjectFusion:
     def observations(self) -> tuple[ObjectObservation, ...]:
         return tuple(self._observations)
 
+    def track_class(self, track_id: int) -> int:
+        """The class id its views vote for so far (:attr:`mvrope.objects.association.Track.class_id`)."""
+        return self._associator.tracks[track_id].class_id
+
+    def _is_edge(self, obs: ObjectObservation) -> bool:
+        """A posed view is a pose-graph edge when it was registered with its track's class: a view
+        labelled otherwise was fitted to another category's canonical shape."""
+        return obs.has_pose and obs.class_id == self.track_class(obs.track_id)
+
     def problem(self) -> PoseGraphProblem:
         """The batch pose-graph problem of everything added so far."""
-        edges = tuple(object_edge(o) for o in self._observations if o.has_pose)
+        edges = tuple(object_edge(o) for o in self._observations if self._is_edge(o))
         return PoseGraphProblem(dict(self._T_world_cam), tuple(self._camera_edges), edges)
 
     def finish(self) -> FusionResult:
@@ -202,24 +217,30 @@ class ObjectFusion:
         problem = self.problem()
         solution = solve_pose_graph(problem, self.config.pose_graph)
         self.timings_s["pose_graph_batch"] += time.perf_counter() - t0
-        posed = [o for o in self._observations if o.has_pose]
+        posed = [o for o in self._observations if self._is_edge(o)]
         objects = []
         for track_id in sorted({o.track_id for o in self._observations}):
             views = [o for o in self._observations if o.track_id == track_id]
+            class_id = self.track_class(track_id)
             if track_id not in solution.T_world_obj:
                 logger.info("object %d (%s): none of its %d views gave a pose", track_id,
-                            CATEGORIES[views[0].class_id - 1], len(views))
+                            CATEGORIES[class_id - 1], len(views))
                 continue
             kept = [o for o, inlier in zip(posed, solution.edge_inlier) if o.track_id == track_id and inlier]
             all_posed = [o for o in posed if o.track_id == track_id]
+            if len(all_posed) < self.config.min_views:
+                logger.info("object %d (%s): %d posed view(s) of its class (of %d), fewer than %d: not reported",
+                            track_id, CATEGORIES[class_id - 1], len(all_posed), len(views), self.config.min_views)
+                continue
             extents = np.max(np.stack([o.nocs_extents for o in (kept or all_posed)]), axis=0)
             extents = extents / np.linalg.norm(extents)
             objects.append(ObjectEstimate(
-                object_id=track_id, class_id=views[0].class_id, T_world_obj=solution.T_world_obj[track_id],
+                object_id=track_id, class_id=class_id, T_world_obj=solution.T_world_obj[track_id],
                 scale_m=float(np.exp(solution.log_scale[track_id])), nocs_extents=extents,
                 y_symmetric=all(o.y_symmetric for o in all_posed), n_views=len(all_posed),
                 n_inlier_views=len(kept), covariance=solution.covariance.get(track_id),
-                score=float(np.mean([o.score for o in views]))))
+                # views labelled with another class count against the object's confidence
+                score=float(sum(o.score for o in views if o.class_id == class_id) / len(views))))
         keyframes = tuple(sorted(self._T_world_cam))
         T = np.stack([solution.T_world_cam[k] for k in keyframes]) if keyframes else np.zeros((0, 4, 4))
         return FusionResult(keyframes, T, tuple(objects), tuple(self._observations), solution,

@@ -342,3 +342,29 @@ def linearised_scale_step(system: ScaleSystem) -> ScaleStep:
     truth: an efficient estimator of the linearised problem (its error covariance is the bound)."""
     z = _normal_factor(system).solve(system.A.T @ system.b)
     return ScaleStep(scale_rel_error=float(z[0]), tilt_rad=np.asarray(z[1:3], dtype=np.float64))
+
+
+IMU_SCALE_SIGMAS = 3.0
+"""Issue 13's IMU scale criterion, first part: a consistent estimate errs by more than 3 of its
+standard deviations in 0.3 % of draws, and the Cramer-Rao bound is a floor under that deviation
+(vision's errors add to it), so an estimate beyond 3 bounds is worse than the information allows."""
+IMU_TIGHT_BOUND_REL = 0.0033
+"""Second part: below 1 % where the bound is under 0.33 % (3 x 0.33 % = 0.99 %, so it follows from
+the first part; it is checked and stated as the issue words it)."""
+IMU_TIGHT_ERROR_REL = 0.01
+
+
+def imu_scale_criterion(scale_error_rel: float, bound_rel: float) -> tuple[bool, str]:
+    """(holds, statement) of the IMU scale criterion for one trajectory: |error| < 3 bounds, and
+    |error| < 1 % where the bound is under 0.33 %. Both arguments are relative (0.01 = 1 %); the
+    error is the trajectory's Sim(3) scale minus one."""
+    err, bound = abs(float(scale_error_rel)), float(bound_rel)
+    if not (np.isfinite(err) and np.isfinite(bound) and bound > 0):
+        return False, f"scale error {100 * err:.2f} % with no usable bound ({bound!r})"
+    within = err < IMU_SCALE_SIGMAS * bound
+    statement = (f"|scale error| {100 * err:.2f} % against {IMU_SCALE_SIGMAS:.0f} x bound "
+                 f"{100 * IMU_SCALE_SIGMAS * bound:.2f} %")
+    if bound < IMU_TIGHT_BOUND_REL:
+        statement += f" and {100 * IMU_TIGHT_ERROR_REL:.0f} % (bound {100 * bound:.2f} % < {100 * IMU_TIGHT_BOUND_REL:.2f} %)"
+        within = within and err < IMU_TIGHT_ERROR_REL
+    return bool(within), statement

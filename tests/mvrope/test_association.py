@@ -1,5 +1,7 @@
 """Instance association: IoU chains, one-to-one matching, 3D re-identification on re-entry."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -66,11 +68,35 @@ def test_overlapping_same_category_masks_across_keyframes_form_one_track():
     assert len(set(ids)) == 1
 
 
-def test_same_mask_of_a_different_category_is_a_different_track():
-    assoc = InstanceAssociator(AssociationConfig())
+def test_same_mask_of_a_different_category_is_a_different_track_when_labels_gate():
+    assoc = InstanceAssociator(AssociationConfig(iou_ignores_class=False))
     a = assoc.associate(0, T_IDENTITY, [observation(0, disc_mask(100, 120, 30), "mug")])
     b = assoc.associate(1, T_IDENTITY, [observation(1, disc_mask(100, 120, 30), "bowl")])
     assert a[0].track_id != b[0].track_id
+
+
+def test_a_flipped_label_stays_on_its_track_and_the_track_class_is_the_score_vote():
+    """A predicted label that flips in one view (mug, bowl, mug) keeps one track by mask IoU; the
+    track's class is the largest summed score: 0.9 + 0.8 for the mug against 0.95 for the bowl."""
+    assoc = InstanceAssociator(AssociationConfig())
+    ids = []
+    for k, (category, score) in enumerate((("mug", 0.9), ("bowl", 0.95), ("mug", 0.8))):
+        obs = replace(observation(k, disc_mask(100 + 4 * k, 120, 30), category), score=score)
+        ids.append(assoc.associate(k, T_IDENTITY, [obs])[0].track_id)
+    assert len(set(ids)) == 1
+    assert assoc.tracks[ids[0]].class_id == CATEGORY_IDS["mug"]
+    assert assoc.tracks[ids[0]].votes == pytest.approx({CATEGORY_IDS["mug"]: 1.7, CATEGORY_IDS["bowl"]: 0.95})
+
+
+def test_re_identification_by_3d_position_still_requires_the_track_class():
+    """Out of IoU reach (the track's last view is beyond the window), a view at the same 3D
+    centre rejoins its track only with the track's class."""
+    cfg = AssociationConfig(iou_window=1)
+    for category, same in (("mug", True), ("bowl", False)):
+        assoc = InstanceAssociator(cfg)
+        first = assoc.associate(0, T_IDENTITY, [observation(0, disc_mask(60, 120, 30), "mug", [0, 0, 1.0])])
+        later = assoc.associate(5, T_IDENTITY, [observation(5, disc_mask(250, 120, 30), category, [0, 0, 1.0])])
+        assert (later[0].track_id == first[0].track_id) is same
 
 
 def test_each_track_takes_at_most_one_observation_per_keyframe_by_best_iou():

@@ -12,7 +12,7 @@ import scipy.stats
 from scipy.spatial.transform import Rotation
 
 from mvrope.slam.imu_preintegration import GRAVITY_M_S2, ImuNoise, preintegrate
-from mvrope.slam.imu_scale_bound import (imu_scale_bound, linearised_scale_step, scale_system)
+from mvrope.slam.imu_scale_bound import (imu_scale_bound, imu_scale_criterion, linearised_scale_step, scale_system)
 from mvrope.types import ImuSamples
 from sim.sensors.imu_model import IMU_PRESETS, T_CAM_IMU_DEFAULT, imu_kinematics, simulate_imu
 from sim.trajectory import SampledOnce, TrajectoryConfig, make_trajectory
@@ -212,3 +212,23 @@ def test_fitted_velocities_give_the_bound_of_the_true_ones():
     fitted = imu_scale_bound(times, T_world_cam, T_CAM_IMU_DEFAULT, truth, noise)
     assert fitted.sigma_rel == pytest.approx(given.sigma_rel, rel=1e-6)
     np.testing.assert_allclose(fitted.covariance_global, given.covariance_global, rtol=1e-5)
+
+
+@pytest.mark.parametrize("error, bound, holds", [
+    (0.017, 0.0144, True),     # the orbit: 1.7 % off against a 1.44 % bound (3 bounds: 4.3 %)
+    (0.045, 0.0144, False),    # beyond 3 bounds
+    (-0.030, 0.0144, True),    # the sign does not matter
+    (0.009, 0.0032, True),     # tight bound: under 3 bounds (0.96 %) and under 1 %
+    (0.0097, 0.0032, False),   # tight bound: under 1 % but beyond 3 bounds (0.96 %)
+    (0.0099, 0.0034, True),    # the bound is not tight: 3 bounds = 1.02 %
+    (0.012, 0.0050, True),     # over 1 % is allowed where the bound is 0.5 %
+    (0.001, float("nan"), False),
+    (0.001, 0.0, False),
+])
+def test_imu_scale_criterion_closed_form_cases(error, bound, holds):
+    """3 x 0.33 % = 0.99 %: under a tight bound the 1 % target follows from the 3-bound part, and
+    the statement names both."""
+    got, statement = imu_scale_criterion(error, bound)
+    assert got is holds, statement
+    assert "scale error" in statement
+

@@ -19,7 +19,7 @@ from mvrope.slam.grid import Grid
 from mvrope.slam.scale_depth import depth_prior
 from mvrope.slam.slam import LOST_TEXTURE, ImuInitializationError, run_slam
 from mvrope.slam.imu_preintegration import ImuNoise
-from mvrope.slam.imu_scale_bound import imu_scale_bound
+from mvrope.slam.imu_scale_bound import imu_scale_bound, imu_scale_criterion
 from mvrope.types import ImuSamples
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
@@ -269,14 +269,16 @@ def stereo_sequence(tmp_path_factory):
     return read_sequence(out)
 
 
-def object_depth_error(sequence, result):
-    """(median absolute error (m), mean coverage) of the keyframes' output depth on object pixels."""
+def object_depth_error(sequence, result, scale: float = 1.0):
+    """(median absolute error (m), mean coverage) of the keyframes' output depth on object pixels,
+    the depth multiplied by ``scale`` first (the Sim(3) scale onto the truth, to divide a
+    trajectory's scale error out)."""
     errors, coverage = [], []
     for k in result.keyframes:
         f = sequence.frame(k.frame_index)
         obj = (f.mask != 255) & (f.depth_gt_m > 0)
         ok = obj & (k.depth_m > 0)
-        errors.append(np.abs(k.depth_m[ok] - f.depth_gt_m[ok]))
+        errors.append(np.abs(scale * k.depth_m[ok] - f.depth_gt_m[ok]))
         coverage.append(ok.sum() / obj.sum())
     return float(np.median(np.concatenate(errors))), float(np.mean(coverage))
 
@@ -309,13 +311,6 @@ def test_slam_with_stereo_factor_is_metric_from_the_fixed_baseline_alone(stereo_
     assert depth_err < DEPTH_M and coverage > STEREO_MIN_OBJECT_COVERAGE
 
 
-IMU_ORBIT_BELOW_THE_BOUND = pytest.mark.xfail(strict=True, reason=(
-    "issue 6's 1 % scale target is below what the IMU can tell on the preset's constant-speed orbit: "
-    "its Cramer-Rao bound there is 1.44 % (1 sigma, vision exact; only the two 1 s ease segments "
-    "accelerate), and the converged estimate is 1.7 % off, which the object depth inherits (15 mm). "
-    "test_imu_scale_on_the_orbit_is_as_good_as_its_information_allows checks what can be checked"))
-
-
 def heavy_scene(trajectory: str, scale: str):
     """300 frames of the small preset; ``circle``: its orbit swept 360 deg with a 0.5 s ease."""
     if trajectory == "circle":
@@ -326,20 +321,31 @@ def heavy_scene(trajectory: str, scale: str):
 @pytest.mark.heavy
 @pytest.mark.parametrize("trajectory, scale", [
     ("orbit", "depth"), ("handheld", "depth"), ("orbit", "stereo"), ("handheld", "stereo"),
-    pytest.param("orbit", "imu", marks=IMU_ORBIT_BELOW_THE_BOUND), ("handheld", "imu"), ("circle", "imu")])
+    ("orbit", "imu"), ("handheld", "imu"), ("circle", "imu")])
 def test_slam_meets_the_issue_targets_on_300_frame_sequences(tmp_path, trajectory, scale):
+    """Depth and stereo: ATE, 1 % scale and 1 cm object depth (issue 6). The IMU: its ATE, and
+    the scale criterion of issue 13 on every trajectory (within 3 Cramer-Rao bounds, and below 1 %
+    where the bound is under 0.33 %; the preset's constant-speed orbit has a bound of 1.44 %, so
+    1 % is out of reach there and the run warns); its object depth is checked once the
+    trajectory's scale is divided out (the scale has its own criterion)."""
     generate_sequence(heavy_scene(trajectory, scale), tmp_path / "seq")
     seq = read_sequence(tmp_path / "seq")
     result = run_slam(seq, scale=scale)
     idx = [k.frame_index for k in result.keyframes]
     se3, sim3 = trajectory_errors(seq, result)
-    depth_err, coverage = object_depth_error(seq, result)
+    depth_scale = sim3.scale if scale == "imu" else 1.0
+    depth_err, coverage = object_depth_error(seq, result, depth_scale)
     print(f"{scale}, {trajectory}: {len(idx)} keyframes, ATE {1000 * se3.ate_rmse_m:.2f} mm, "
-          f"scale error {100 * abs(sim3.scale - 1):.3f} %, object depth {1000 * depth_err:.2f} mm "
+          f"scale error {100 * (sim3.scale - 1):+.3f} %, object depth {1000 * depth_err:.2f} mm "
           f"(coverage {coverage:.2f}), events {len(result.events)}, loop edges {len(result.loop_edges)}"
           + (f", scale bound {100 * result.scale_sigma_rel:.2f} %" if scale == "imu" else ""))
     assert se3.ate_rmse_m < {"depth": ATE_M, "stereo": STEREO_ATE_M, "imu": IMU_ATE_M}[scale]
-    assert abs(sim3.scale - 1) < SCALE_REL
+    if scale == "imu":
+        holds, statement = imu_scale_criterion(sim3.scale - 1, result.scale_sigma_rel)
+        print("imu scale criterion:", statement)
+        assert holds, statement
+    else:
+        assert abs(sim3.scale - 1) < SCALE_REL
     assert depth_err < DEPTH_M
 
 
@@ -356,25 +362,6 @@ IMU_SHORT_SCALE_REL = 0.05
 (~0.1 m/s^2 for 1 s each; a constant-speed orbit's centripetal acceleration is constant in the
 body frame, like an accelerometer bias): map and trajectory scale measured 2.9 / 2.2 % off against a
 bound of 0.94 %. The issue's 1 % target is for the 300-frame sequences (the heavy tests)."""
-
-
-BOUND_SIGMAS = 3.0
-"""A consistent estimate errs by less than 3 of its standard deviations but in 0.3 % of draws; the
-Cramer-Rao bound is a floor under that deviation (vision's errors add to it), so an estimate
-further out than 3 bounds is worse than the information allows."""
-
-
-@pytest.mark.heavy
-def test_imu_scale_on_the_orbit_is_as_good_as_its_information_allows(tmp_path):
-    generate_sequence(heavy_scene("orbit", "imu"), tmp_path / "seq")
-    seq = read_sequence(tmp_path / "seq")
-    result = run_slam(seq, scale="imu")
-    se3, sim3 = trajectory_errors(seq, result)
-    print(f"imu, orbit: scale error {100 * (sim3.scale - 1):+.2f} % against a bound of "
-          f"{100 * result.scale_sigma_rel:.2f} %, ATE {1000 * se3.ate_rmse_m:.2f} mm")
-    assert result.scale_sigma_rel > 0.01  # the run reports (and warns) that 1 % is out of reach here
-    assert abs(sim3.scale - 1) < BOUND_SIGMAS * result.scale_sigma_rel
-    assert se3.ate_rmse_m < IMU_ATE_M
 
 
 @pytest.fixture(scope="module")

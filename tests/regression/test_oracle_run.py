@@ -19,11 +19,13 @@ from mvrope.eval.nocs_pose_errors import rotation_translation_errors
 from mvrope.io.nocs_results import load_results
 from mvrope.io.sequence_folder import BACKGROUND_ID, SequenceFolder
 from mvrope.io.tum import read_tum
+from mvrope.errors import ConfigError
+from mvrope.objects.association import AssociationConfig
 from mvrope.objects.fusion import FusionConfig, ObjectFusion, observe_keyframe
 from mvrope.objects.pose_graph import PoseGraphConfig, solve_pose_graph
 from mvrope.objects.registration import REASON_DEGENERATE, REASON_NO_DEPTH, REASON_TOO_FEW_POINTS
 from mvrope.pipeline import RunConfig, oracle_keyframes
-from mvrope.types import CATEGORIES, SYMMETRIC_CATEGORIES
+from mvrope.types import CATEGORIES, CATEGORY_IDS, SYMMETRIC_CATEGORIES
 from sim.config import scene_config_from_dict
 from sim.generator import generate_sequence
 
@@ -212,6 +214,63 @@ def test_gnc_keeps_fused_poses_within_2deg_1cm_with_30_percent_outlier_edges_and
         print(loss, [(round(d, 3), round(m * 1e3, 2)) for d, m in errs[loss]], "(deg, mm)")
     assert all(d < ROBUST_ROT_DEG and m < ROBUST_M for d, m in errs["gnc"])
     assert any(d > ROBUST_ROT_DEG or m > ROBUST_M for d, m in errs["l2"])
+
+
+def relabel(keyframe, inst_id, class_id):
+    """The keyframe with instance ``inst_id`` labelled ``class_id`` (a segmenter's wrong label)."""
+    classes = tuple(class_id if i == inst_id else c for i, c in zip(keyframe.instance_ids, keyframe.class_ids))
+    return dataclasses.replace(keyframe, class_ids=classes)
+
+
+def fuse_with_flipped_labels(keyframes, config):
+    """Fuse the oracle keyframes with the most-seen instance mislabelled in 3 keyframes where its
+    mask overlaps the previous keyframe's by IoU >= 0.5 (so the IoU stage alone must carry it: a
+    view it re-enters by 3D position needs its track's class by design); returns (result, that
+    instance's mask id, its true class id)."""
+    seq, kfs = keyframes
+    counts = {}
+    for kf, _ in kfs:
+        for i in kf.instance_ids:
+            counts[i] = counts.get(i, 0) + 1
+    inst_id = max(counts, key=counts.get)
+    true_class = next(c for kf, _ in kfs for i, c in zip(kf.instance_ids, kf.class_ids) if i == inst_id)
+    wrong = CATEGORY_IDS["camera"] if CATEGORIES[true_class - 1] == "laptop" else CATEGORY_IDS["laptop"]
+    overlapping = [cur.index for (prev, _), (cur, _) in zip(kfs, kfs[1:])
+                   if ((prev.mask == inst_id) & (cur.mask == inst_id)).sum()
+                   >= 0.5 * ((prev.mask == inst_id) | (cur.mask == inst_id)).sum()]
+    flipped = set(overlapping[::max(1, len(overlapping) // 3)][:3])
+    assert len(flipped) == 3, overlapping
+    fusion = ObjectFusion(seq.intrinsics, config, np.random.default_rng(0))
+    for kf, _ in kfs:
+        fusion.add_keyframe(relabel(kf, inst_id, wrong) if kf.index in flipped else kf)
+    return fusion.finish(), inst_id, true_class
+
+
+def test_a_label_flipped_in_3_of_10_views_keeps_one_object_of_the_voted_class_without_those_edges(keyframes):
+    """Predicted labels flip between views: mask IoU keeps the object on one track whatever its
+    label, the class is the vote (7 views against 3), and only the views of that class are
+    pose-graph edges (the others were fitted to another category's canonical frame). Gating the
+    IoU stage on the label (the old behaviour) splits the object."""
+    result, inst_id, true_class = fuse_with_flipped_labels(keyframes, FusionConfig())
+    tracks = {o.track_id for o in result.observations if o.source_id == inst_id}
+    assert len(tracks) == 1
+    (obj,) = [o for o in result.objects if o.object_id in tracks]
+    posed = [o for o in result.observations if o.source_id == inst_id and o.has_pose]
+    assert obj.class_id == true_class
+    assert obj.n_views == sum(o.class_id == true_class for o in posed) == len(posed) - 3
+    split, _, _ = fuse_with_flipped_labels(keyframes, FusionConfig(association=AssociationConfig(iou_ignores_class=False)))
+    assert len({o.track_id for o in split.observations if o.source_id == inst_id}) >= 2
+
+
+def test_min_views_drops_exactly_the_objects_with_fewer_posed_views_of_their_class(keyframes):
+    result, inst_id, _ = fuse_with_flipped_labels(keyframes, FusionConfig())
+    n_views = {o.object_id: o.n_views for o in result.objects}
+    (track,) = {o.track_id for o in result.observations if o.source_id == inst_id}
+    for min_views in (n_views[track], n_views[track] + 1):
+        kept, _, _ = fuse_with_flipped_labels(keyframes, FusionConfig(min_views=min_views))
+        assert {o.object_id for o in kept.objects} == {k for k, n in n_views.items() if n >= min_views}
+    with pytest.raises(ConfigError, match="min_views"):
+        FusionConfig(min_views=0)
 
 
 def test_bleeding_masks_and_20_percent_wrong_nocs_still_give_poses_within_5deg_2cm(keyframes):
@@ -459,3 +518,4 @@ def test_auto_masks_take_the_sequences_and_predict_them_where_there_are_none(seq
             return dataclasses.replace(seq.frame(index), mask=None)
 
     assert resolve_mask_source(RunConfig(), NoMasks()) == "predicted"
+
