@@ -31,6 +31,7 @@ from sim.physics import SettleResult, settle
 from sim.render.nocs_map import coord_image, handle_pixel_count, object_pixels_canonical
 from sim.render.scene_renderer import RenderedFrame, SceneRenderer
 from sim.sensors import DepthView, SensorRig, sensor_rng
+from sim.sensors.motion_blur import blurred_color
 from sim.trajectory import Trajectory, frame_times, make_trajectory
 
 log = logging.getLogger(__name__)
@@ -212,6 +213,7 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
             gt["image_path"] = frame_stem(index)
             depth_gt_mm = depth_to_png_mm(rendered.depth_m)
             right_views: dict[float, np.ndarray] = {}
+            blurred: dict[tuple, np.ndarray] = {}
             for rig, writer in zip(rigs, writers):
                 right_rgb = None
                 if rig.T_left_right is not None:
@@ -220,13 +222,20 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                         right_views[rig.baseline_m] = renderer.render_color(T_world_cam @ rig.T_left_right)
                         render_s += time.perf_counter() - t0
                     right_rgb = right_views[rig.baseline_m]
-                view = DepthView(rendered.depth_m, rendered.color_rgb, settled.intrinsics, right_rgb, rig.baseline_m)
+                left_rgb = rendered.color_rgb
+                if rig.exposure_s > 0:  # motion blur: sub-frame renders over the exposure
+                    t0 = time.perf_counter()
+                    left_rgb = _blurred(blurred, renderer, settled, index, rig, rendered.depth_m, None)
+                    if right_rgb is not None:
+                        right_rgb = _blurred(blurred, renderer, settled, index, rig, rendered.depth_m, rig.T_left_right)
+                    render_s += time.perf_counter() - t0
+                view = DepthView(rendered.depth_m, left_rgb, settled.intrinsics, right_rgb, rig.baseline_m)
                 depth_m = rig.depth.measure(view, sensor_rng(base.seed, "depth", index))
                 # The depth models see the rendered images (stereo matching adds its own image noise);
                 # the written images are the colour camera's, each of the pair with its own draw.
-                color_rgb, right_out = rendered.color_rgb, right_rgb
+                color_rgb, right_out = left_rgb, right_rgb
                 if not rig.camera.is_ideal:
-                    color_rgb = rig.camera.apply(rendered.color_rgb, sensor_rng(base.seed, "camera", index))
+                    color_rgb = rig.camera.apply(left_rgb, sensor_rng(base.seed, "camera", index))
                     if right_rgb is not None:
                         right_out = rig.camera.apply(right_rgb, sensor_rng(base.seed, "camera_right", index))
                 writer.add_frame(index, FrameRecord(
@@ -241,6 +250,24 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
         categories=dict(Counter(o.asset.category for o in settled.scene.objects)),
         n_distractors=len(settled.scene.distractors), settle_wall_s=settled.physics.wall_time_s,
         render_s=render_s, total_s=total_s) for final in finals]
+
+
+def _blurred(cache: dict, renderer: SceneRenderer, settled: SettledScene, index: int, rig: SensorRig,
+             depth_m: np.ndarray, T_left_right: np.ndarray | None) -> np.ndarray:
+    """Frame ``index``'s colour image blurred over the rig's exposure (the right camera of the pair
+    when ``T_left_right`` is given), once per exposure, step and camera for all variants."""
+    params = rig.camera.params
+    key = (params.exposure_s, params.blur_step_px, None if T_left_right is None else rig.baseline_m)
+    if key not in cache:
+        offset = np.eye(4) if T_left_right is None else T_left_right
+
+        def pose_at(times):
+            return settled.trajectory.T_world_cam(np.asarray(times, dtype=np.float64)).reshape(-1, 4, 4) @ offset
+
+        cache[key], n = blurred_color(renderer.render_color, pose_at, float(settled.timestamps_s[index]),
+                                      params.exposure_s, settled.intrinsics.K, depth_m, params.blur_step_px)
+        log.debug("frame %d: motion blur from %d sub-frames", index, n)
+    return cache[key]
 
 
 def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled: SettledScene) -> Path:

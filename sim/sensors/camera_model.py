@@ -63,6 +63,9 @@ class CameraModelParams:
     gamma : exponent of the "gamma" tone curve (> 0; 1 = linear output)
     jpeg : JPEG-compress the 8-bit output (a stand-in for a lossy video codec)
     jpeg_quality : libjpeg quality, 1..100, used when jpeg
+    exposure_s : time the shutter is open (s, >= 0); > 0 blurs the image with the camera's motion
+        over [t - T/2, t + T/2] (:mod:`sim.sensors.motion_blur`; the frame's pose is the middle one)
+    blur_step_px : largest image motion between the sub-frame renders of a blurred frame (px, > 0)
     """
 
     full_well_e: float = 10000.0
@@ -75,12 +78,14 @@ class CameraModelParams:
     gamma: float = 2.2
     jpeg: bool = False
     jpeg_quality: int = 95
+    exposure_s: float = 0.0
+    blur_step_px: float = 1.0
 
     def __post_init__(self):
         def fail(key, problem):
             raise ConfigError(f"{CAMERA_KEY}.{key} must be {problem}, got {getattr(self, key)!r}")
 
-        for key in ("full_well_e", "read_noise_e", "gain", "gamma"):
+        for key in ("full_well_e", "read_noise_e", "gain", "gamma", "exposure_s", "blur_step_px"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 fail(key, "a finite number")
@@ -92,6 +97,10 @@ class CameraModelParams:
             fail("gain", "> 0")
         if not self.gamma > 0:
             fail("gamma", "> 0")
+        if not self.exposure_s >= 0:
+            fail("exposure_s", ">= 0 seconds")
+        if not self.blur_step_px > 0:
+            fail("blur_step_px", "> 0 pixels")
         for key, low, high in (("adc_bits", 8, 16), ("jpeg_quality", 1, 100)):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
@@ -128,7 +137,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         bayer=True,            # a Bayer colour sensor, demosaiced by the D4 vision processor's ISP
         demosaic="ea",         # estimate: the ISP's algorithm is not published; edge-aware, not bilinear
         tone_curve="srgb",     # estimate: the ISP's tone map is not published; sRGB-encoded video
-        jpeg=False),           # streamed uncompressed (YUY2 / RGB8) over USB 3
+        jpeg=False,            # streamed uncompressed (YUY2 / RGB8) over USB 3
+        exposure_s=0.033),     # estimate: the gain above assumes the full 30 fps frame time indoors
     # Stereolabs ZED 2: two OmniVision OV4689, 2 um pixels (Stereolabs support, "readout time of the
     # ZED 2"), f/1.8 (ZED 2 datasheet); both images of the pair get these numbers.
     "zed2": CameraModelParams(
@@ -139,7 +149,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         bayer=True,
         demosaic="ea",         # estimate, as for the D435
         tone_curve="srgb",     # estimate
-        jpeg=False),           # side-by-side uncompressed video over USB 3 (ZED 2 datasheet)
+        jpeg=False,            # side-by-side uncompressed video over USB 3 (ZED 2 datasheet)
+        exposure_s=0.033),     # estimate: as for the D435, the same light and frame rate
     # A smartphone's main camera recording video: 1.4 um class stacked BSI sensor (e.g. Sony IMX363),
     # small lens, short exposures and a lossy codec.
     "phone": CameraModelParams(
@@ -151,7 +162,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         demosaic="ea",         # estimate
         tone_curve="srgb",     # sRGB / BT.709 output
         jpeg=True,
-        jpeg_quality=85),      # estimate: a stand-in for H.264/HEVC at ~15 Mbit/s, 1080p30
+        jpeg_quality=85,       # estimate: a stand-in for H.264/HEVC at ~15 Mbit/s, 1080p30
+        exposure_s=0.0167),    # estimate: phones expose indoor video at 1/60 s and raise the ISO
 }
 
 CAMERA_SOURCES: dict[str, str] = {
