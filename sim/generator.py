@@ -32,6 +32,7 @@ from sim.render.nocs_map import coord_image, handle_pixel_count, object_pixels_c
 from sim.render.scene_renderer import RenderedFrame, SceneRenderer
 from sim.sensors import DepthView, SensorRig, sensor_rng
 from sim.sensors.motion_blur import blurred_color
+from sim.sensors.rolling_shutter import line_delay_s, rolling_shutter_color
 from sim.trajectory import Trajectory, frame_times, make_trajectory
 
 log = logging.getLogger(__name__)
@@ -223,7 +224,7 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                         render_s += time.perf_counter() - t0
                     right_rgb = right_views[rig.baseline_m]
                 left_rgb = rendered.color_rgb
-                if rig.exposure_s > 0:  # motion blur: sub-frame renders over the exposure
+                if rig.exposure_s > 0 or rig.readout_s > 0:  # motion blur, rolling shutter: sub-frame renders
                     t0 = time.perf_counter()
                     left_rgb = _blurred(blurred, renderer, settled, index, rig, rendered.depth_m, None)
                     if right_rgb is not None:
@@ -254,20 +255,38 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
 
 def _blurred(cache: dict, renderer: SceneRenderer, settled: SettledScene, index: int, rig: SensorRig,
              depth_m: np.ndarray, T_left_right: np.ndarray | None) -> np.ndarray:
-    """Frame ``index``'s colour image blurred over the rig's exposure (the right camera of the pair
-    when ``T_left_right`` is given), once per exposure, step and camera for all variants."""
+    """Frame ``index``'s colour image through the rig's shutter: blurred over its exposure, rows read
+    out over its readout (the right camera of the pair when ``T_left_right`` is given), once per
+    shutter and camera for all variants."""
     params = rig.camera.params
-    key = (params.exposure_s, params.blur_step_px, None if T_left_right is None else rig.baseline_m)
+    key = (params.exposure_s, params.readout_s, params.blur_step_px, None if T_left_right is None else rig.baseline_m)
     if key not in cache:
         offset = np.eye(4) if T_left_right is None else T_left_right
 
         def pose_at(times):
             return settled.trajectory.T_world_cam(np.asarray(times, dtype=np.float64)).reshape(-1, 4, 4) @ offset
 
-        cache[key], n = blurred_color(renderer.render_color, pose_at, float(settled.timestamps_s[index]),
-                                      params.exposure_s, settled.intrinsics.K, depth_m, params.blur_step_px)
-        log.debug("frame %d: motion blur from %d sub-frames", index, n)
+        t, K = float(settled.timestamps_s[index]), settled.intrinsics.K
+        if params.readout_s > 0:
+            cache[key], n = rolling_shutter_color(renderer.render_color, pose_at, t, params.exposure_s,
+                                                  params.readout_s, K, depth_m, params.blur_step_px)
+        else:
+            cache[key], n = blurred_color(renderer.render_color, pose_at, t, params.exposure_s, K, depth_m,
+                                          params.blur_step_px)
+        log.debug("frame %d: %d sub-frame renders", index, n)
     return cache[key]
+
+
+def _shutter_entry(rig: SensorRig, height: int) -> dict:
+    """sequence.json "shutter" of a camera with an exposure or a rolling readout (nothing otherwise,
+    so the ideal camera's sequences stay byte-identical): what the frame's time and pose refer to."""
+    if rig.exposure_s <= 0 and rig.readout_s <= 0:
+        return {}
+    return {"shutter": {"exposure_s": rig.exposure_s, "readout_s": rig.readout_s,
+                        "line_delay_s": line_delay_s(rig.readout_s, height),
+                        "kind": "rolling" if rig.readout_s > 0 else "global",
+                        "pose_time": "a frame's timestamp and pose are its first row's at the middle of its "
+                                     "exposure; row r is exposed over t + r * line_delay_s +- exposure_s / 2"}}
 
 
 def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled: SettledScene) -> Path:
@@ -281,7 +300,8 @@ def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled
         "intrinsics": settled.intrinsics.to_dict(),
         "depth_scale": DEPTH_SCALE,
         "timestamps": settled.timestamps_s.tolist(),
-        "sensors": {"rgb": {"blur_sigma_px": config.render.blur_sigma_px}, **rig.describe(imu)},
+        "sensors": {"rgb": {"blur_sigma_px": config.render.blur_sigma_px}, **_shutter_entry(rig, config.camera.height),
+                    **rig.describe(imu)},
         "physics": {"settled": settled.physics.settled, "sim_time_s": settled.physics.sim_time_s,
                     "max_penetration_m": settled.physics.max_penetration_m},
     }

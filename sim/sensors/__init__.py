@@ -130,9 +130,11 @@ class SensorRig:
         if imu is not None and imu.rate_hz < camera_fps:
             raise ConfigError(f"{IMU_KEY}.rate_hz: {imu.rate_hz:g} Hz is below the camera's {camera_fps:g} fps")
         camera = make_camera_model(sensors)
-        if camera.params is not None and camera.params.exposure_s > 1.0 / camera_fps:
-            raise ConfigError(f"{CAMERA_KEY}.exposure_s: {camera.params.exposure_s:g} s is longer than the "
-                              f"frame period of {camera_fps:g} fps ({1.0 / camera_fps:.4g} s)")
+        if camera.params is not None:
+            for key in ("exposure_s", "readout_s"):
+                if getattr(camera.params, key) > 1.0 / camera_fps:
+                    raise ConfigError(f"{CAMERA_KEY}.{key}: {getattr(camera.params, key):g} s is longer than the "
+                                      f"frame period of {camera_fps:g} fps ({1.0 / camera_fps:.4g} s)")
         return cls(depth=make_depth_model(sensors),
                    T_left_right=stereo_extrinsic(sensors.stereo_baseline_m) if sensors.writes_stereo else None,
                    imu=imu, T_cam_imu=T_CAM_IMU_DEFAULT.copy() if imu is not None else None,
@@ -142,6 +144,11 @@ class SensorRig:
     def exposure_s(self) -> float:
         """The colour camera's exposure (s); 0 for an instantaneous shutter (no motion blur)."""
         return 0.0 if self.camera.params is None else self.camera.params.exposure_s
+
+    @property
+    def readout_s(self) -> float:
+        """The colour camera's rolling-shutter readout (s); 0 for a global shutter."""
+        return 0.0 if self.camera.params is None else self.camera.params.readout_s
 
     @property
     def baseline_m(self) -> float:

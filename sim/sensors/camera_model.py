@@ -66,6 +66,9 @@ class CameraModelParams:
     exposure_s : time the shutter is open (s, >= 0); > 0 blurs the image with the camera's motion
         over [t - T/2, t + T/2] (:mod:`sim.sensors.motion_blur`; the frame's pose is the middle one)
     blur_step_px : largest image motion between the sub-frame renders of a blurred frame (px, > 0)
+    readout_s : rolling shutter: time from the first row's exposure to the last one's (s, >= 0;
+        0 = global shutter); rows are exposed line_delay_s = readout_s / (H - 1) apart
+        (:mod:`sim.sensors.rolling_shutter`; the frame's pose is the first row's)
     """
 
     full_well_e: float = 10000.0
@@ -80,12 +83,13 @@ class CameraModelParams:
     jpeg_quality: int = 95
     exposure_s: float = 0.0
     blur_step_px: float = 1.0
+    readout_s: float = 0.0
 
     def __post_init__(self):
         def fail(key, problem):
             raise ConfigError(f"{CAMERA_KEY}.{key} must be {problem}, got {getattr(self, key)!r}")
 
-        for key in ("full_well_e", "read_noise_e", "gain", "gamma", "exposure_s", "blur_step_px"):
+        for key in ("full_well_e", "read_noise_e", "gain", "gamma", "exposure_s", "blur_step_px", "readout_s"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 fail(key, "a finite number")
@@ -101,6 +105,8 @@ class CameraModelParams:
             fail("exposure_s", ">= 0 seconds")
         if not self.blur_step_px > 0:
             fail("blur_step_px", "> 0 pixels")
+        if not self.readout_s >= 0:
+            fail("readout_s", ">= 0 seconds")
         for key, low, high in (("adc_bits", 8, 16), ("jpeg_quality", 1, 100)):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
@@ -138,7 +144,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         demosaic="ea",         # estimate: the ISP's algorithm is not published; edge-aware, not bilinear
         tone_curve="srgb",     # estimate: the ISP's tone map is not published; sRGB-encoded video
         jpeg=False,            # streamed uncompressed (YUY2 / RGB8) over USB 3
-        exposure_s=0.033),     # estimate: the gain above assumes the full 30 fps frame time indoors
+        exposure_s=0.033,      # estimate: the gain above assumes the full 30 fps frame time indoors
+        readout_s=0.025),      # estimate: a rolling shutter (datasheet) read in most of the 33 ms frame
     # Stereolabs ZED 2: two OmniVision OV4689, 2 um pixels (Stereolabs support, "readout time of the
     # ZED 2"), f/1.8 (ZED 2 datasheet); both images of the pair get these numbers.
     "zed2": CameraModelParams(
@@ -150,7 +157,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         demosaic="ea",         # estimate, as for the D435
         tone_curve="srgb",     # estimate
         jpeg=False,            # side-by-side uncompressed video over USB 3 (ZED 2 datasheet)
-        exposure_s=0.033),     # estimate: as for the D435, the same light and frame rate
+        exposure_s=0.033,      # estimate: as for the D435, the same light and frame rate
+        readout_s=0.025),      # estimate: rolling shutter, as for the D435
     # A smartphone's main camera recording video: 1.4 um class stacked BSI sensor (e.g. Sony IMX363),
     # small lens, short exposures and a lossy codec.
     "phone": CameraModelParams(
@@ -163,7 +171,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         tone_curve="srgb",     # sRGB / BT.709 output
         jpeg=True,
         jpeg_quality=85,       # estimate: a stand-in for H.264/HEVC at ~15 Mbit/s, 1080p30
-        exposure_s=0.0167),    # estimate: phones expose indoor video at 1/60 s and raise the ISO
+        exposure_s=0.0167,     # estimate: phones expose indoor video at 1/60 s and raise the ISO
+        readout_s=0.02),       # estimate: phone sensors read a 1080p frame in 15-30 ms
 }
 
 CAMERA_SOURCES: dict[str, str] = {

@@ -103,7 +103,7 @@ class CameraTable:
     """``[sensors.camera]``: the colour camera preset (``model``) and overrides of its parameters;
     None keeps the preset's value. Parameters and units as in
     :class:`sim.sensors.camera_model.CameraModelParams`: full_well_e, read_noise_e (electrons), gain,
-    adc_bits, bayer, demosaic, tone_curve, gamma, jpeg, jpeg_quality, exposure_s (s), blur_step_px.
+    adc_bits, bayer, demosaic, tone_curve, gamma, jpeg, jpeg_quality, exposure_s (s), blur_step_px, readout_s (s).
     """
 
     model: str = "ideal"
@@ -119,6 +119,7 @@ class CameraTable:
     jpeg_quality: int | None = None
     exposure_s: float | None = None
     blur_step_px: float | None = None
+    readout_s: float | None = None
 
     def given(self) -> dict:
         """The parameter overrides that are set: name -> value (``model`` is not one)."""

@@ -10,7 +10,6 @@ from scipy.spatial.transform import Rotation
 
 from mvrope.errors import ConfigError
 from mvrope.io.sequence_folder import SequenceFolder
-from sim.config import load_scene_config
 from sim.generator import generate_sensor_variants
 from sim.sensors.camera_model import CAMERA_PRESETS, RENDER_GAMMA
 from sim.sensors.config import CameraTable
@@ -108,36 +107,21 @@ def test_accumulation_is_a_mean_in_linear_light():
     assert (accumulate_linear([white]) == white).all()
 
 
-SCENE_TOML = """
-seed = 31
-frames = 2
-[objects]
-count = [2, 3]
-[camera]
-width = 160
-height = 120
-fx = 140.0
-fy = 138.0
-cx = 81.5
-cy = 58.25
-[sensors]
-stereo = true
-"""
 
 
 def digest(path):
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(path.iterdir()) if p.is_file()}
 
 
-def test_generated_sequences_blur_only_the_colour_images_and_record_the_exposure(tmp_path):
-    (tmp_path / "scene.toml").write_text(SCENE_TOML)
-    base = load_scene_config(tmp_path / "scene.toml")
+def test_generated_sequences_blur_only_the_colour_images_and_record_the_exposure(tmp_path, tiny_scene):
+    base = tiny_scene
 
     def with_camera(**kw):
         return base.replace(sensors=dataclasses.replace(base.sensors, camera=CameraTable(model="d435", **kw)))
 
     out = [tmp_path / n for n in ("sharp", "blurred", "again")]
-    generate_sensor_variants([with_camera(), with_camera(exposure_s=0.02), with_camera(exposure_s=0.02)], out)
+    sharp_camera, blurred_camera = with_camera(exposure_s=0.0, readout_s=0.0), with_camera(exposure_s=0.02, readout_s=0.0)
+    generate_sensor_variants([sharp_camera, blurred_camera, blurred_camera], out)
     sharp, blurred, again = (digest(p) for p in out)
     assert blurred == again  # seeded: the same bytes
     for name in ("0000_depth_gt.png", "0000_mask.png", "0000_coord.png", "groundtruth.txt"):
@@ -145,7 +129,11 @@ def test_generated_sequences_blur_only_the_colour_images_and_record_the_exposure
     assert blurred["0000_color.png"] != sharp["0000_color.png"]
     assert blurred["0001_right.png"] != sharp["0001_right.png"]
     meta = SequenceFolder(out[1]).meta["sensors"]["camera"]
-    assert meta["params"] == dataclasses.asdict(dataclasses.replace(CAMERA_PRESETS["d435"], exposure_s=0.02))
+    assert meta["params"] == dataclasses.asdict(dataclasses.replace(CAMERA_PRESETS["d435"], exposure_s=0.02,
+                                                                    readout_s=0.0))
+    shutter = SequenceFolder(out[1]).meta["sensors"]["shutter"]
+    assert shutter["kind"] == "global" and shutter["exposure_s"] == 0.02 and shutter["line_delay_s"] == 0.0
+    assert "shutter" not in SequenceFolder(out[0]).meta["sensors"]
 
 
 @pytest.mark.parametrize("table, message", [
@@ -153,9 +141,8 @@ def test_generated_sequences_blur_only_the_colour_images_and_record_the_exposure
     (dict(blur_step_px=0.0), "blur_step_px must be > 0 pixels"),
     (dict(exposure_s=0.05), "longer than the frame period"),
 ])
-def test_bad_exposure_is_a_one_line_config_error(tmp_path, table, message):
-    (tmp_path / "scene.toml").write_text(SCENE_TOML)
-    base = load_scene_config(tmp_path / "scene.toml")
+def test_bad_exposure_is_a_one_line_config_error(tmp_path, tiny_scene, table, message):
+    base = tiny_scene
     with pytest.raises(ConfigError, match=message) as info:  # when the table is read, or when the rig is built
         config = base.replace(sensors=dataclasses.replace(base.sensors, camera=CameraTable(model="d435", **table)))
         generate_sensor_variants([config], [tmp_path / "out"])
