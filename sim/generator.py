@@ -31,6 +31,7 @@ from sim.physics import SettleResult, settle
 from sim.render.nocs_map import coord_image, handle_pixel_count, object_pixels_canonical
 from sim.render.scene_renderer import RenderedFrame, SceneRenderer
 from sim.sensors import DepthView, SensorRig, sensor_rng
+from sim.sensors.calibration_error import has_calibration_error, reported_intrinsics
 from sim.sensors.motion_blur import blurred_color
 from sim.sensors.rolling_shutter import line_delay_s, rolling_shutter_color
 from sim.trajectory import Trajectory, frame_times, make_trajectory
@@ -297,7 +298,9 @@ def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled
         "generator": {"name": "mvrope-sim", "version": mvrope.__version__},
         "seed": config.seed,
         "scene": config.to_dict(),
-        "intrinsics": settled.intrinsics.to_dict(),
+        "intrinsics": reported_intrinsics(settled.intrinsics, rig.camera.params).to_dict(),
+        **({"intrinsics_true": settled.intrinsics.to_dict()}
+           if has_calibration_error(rig.camera.params) else {}),
         "depth_scale": DEPTH_SCALE,
         "timestamps": settled.timestamps_s.tolist(),
         "sensors": {"rgb": {"blur_sigma_px": config.render.blur_sigma_px}, **_shutter_entry(rig, config.camera.height),

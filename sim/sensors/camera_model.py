@@ -69,6 +69,9 @@ class CameraModelParams:
     readout_s : rolling shutter: time from the first row's exposure to the last one's (s, >= 0;
         0 = global shutter); rows are exposed line_delay_s = readout_s / (H - 1) apart
         (:mod:`sim.sensors.rolling_shutter`; the frame's pose is the first row's)
+    focal_error_rel, cx_error_px, cy_error_px : calibration error: the reported fx and fy are the
+        true ones times (1 + focal_error_rel) (> -0.5), the principal point is shifted by these
+        pixels (:mod:`sim.sensors.calibration_error`)
     """
 
     full_well_e: float = 10000.0
@@ -84,12 +87,16 @@ class CameraModelParams:
     exposure_s: float = 0.0
     blur_step_px: float = 1.0
     readout_s: float = 0.0
+    focal_error_rel: float = 0.0
+    cx_error_px: float = 0.0
+    cy_error_px: float = 0.0
 
     def __post_init__(self):
         def fail(key, problem):
             raise ConfigError(f"{CAMERA_KEY}.{key} must be {problem}, got {getattr(self, key)!r}")
 
-        for key in ("full_well_e", "read_noise_e", "gain", "gamma", "exposure_s", "blur_step_px", "readout_s"):
+        for key in ("full_well_e", "read_noise_e", "gain", "gamma", "exposure_s", "blur_step_px", "readout_s",
+                    "focal_error_rel", "cx_error_px", "cy_error_px"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 fail(key, "a finite number")
@@ -107,6 +114,8 @@ class CameraModelParams:
             fail("blur_step_px", "> 0 pixels")
         if not self.readout_s >= 0:
             fail("readout_s", ">= 0 seconds")
+        if not self.focal_error_rel > -0.5:
+            fail("focal_error_rel", "> -0.5 (a reported focal length above half the true one)")
         for key, low, high in (("adc_bits", 8, 16), ("jpeg_quality", 1, 100)):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
@@ -145,7 +154,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         tone_curve="srgb",     # estimate: the ISP's tone map is not published; sRGB-encoded video
         jpeg=False,            # streamed uncompressed (YUY2 / RGB8) over USB 3
         exposure_s=0.033,      # estimate: the gain above assumes the full 30 fps frame time indoors
-        readout_s=0.025),      # estimate: a rolling shutter (datasheet) read in most of the 33 ms frame
+        readout_s=0.025,       # estimate: a rolling shutter (datasheet) read in most of the 33 ms frame
+        focal_error_rel=0.003, cx_error_px=1.0, cy_error_px=-0.8),  # estimate: factory calibration residuals
     # Stereolabs ZED 2: two OmniVision OV4689, 2 um pixels (Stereolabs support, "readout time of the
     # ZED 2"), f/1.8 (ZED 2 datasheet); both images of the pair get these numbers.
     "zed2": CameraModelParams(
@@ -158,7 +168,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         tone_curve="srgb",     # estimate
         jpeg=False,            # side-by-side uncompressed video over USB 3 (ZED 2 datasheet)
         exposure_s=0.033,      # estimate: as for the D435, the same light and frame rate
-        readout_s=0.025),      # estimate: rolling shutter, as for the D435
+        readout_s=0.025,       # estimate: rolling shutter, as for the D435
+        focal_error_rel=0.003, cx_error_px=-0.9, cy_error_px=0.7),  # estimate: factory calibration residuals
     # A smartphone's main camera recording video: 1.4 um class stacked BSI sensor (e.g. Sony IMX363),
     # small lens, short exposures and a lossy codec.
     "phone": CameraModelParams(
@@ -172,7 +183,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         jpeg=True,
         jpeg_quality=85,       # estimate: a stand-in for H.264/HEVC at ~15 Mbit/s, 1080p30
         exposure_s=0.0167,     # estimate: phones expose indoor video at 1/60 s and raise the ISO
-        readout_s=0.02),       # estimate: phone sensors read a 1080p frame in 15-30 ms
+        readout_s=0.02,        # estimate: phone sensors read a 1080p frame in 15-30 ms
+        focal_error_rel=0.01, cx_error_px=2.5, cy_error_px=-2.0),  # estimate: a generic lens profile, no per-unit calibration
 }
 
 CAMERA_SOURCES: dict[str, str] = {

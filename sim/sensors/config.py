@@ -103,7 +103,8 @@ class CameraTable:
     """``[sensors.camera]``: the colour camera preset (``model``) and overrides of its parameters;
     None keeps the preset's value. Parameters and units as in
     :class:`sim.sensors.camera_model.CameraModelParams`: full_well_e, read_noise_e (electrons), gain,
-    adc_bits, bayer, demosaic, tone_curve, gamma, jpeg, jpeg_quality, exposure_s (s), blur_step_px, readout_s (s).
+    adc_bits, bayer, demosaic, tone_curve, gamma, jpeg, jpeg_quality, exposure_s (s), blur_step_px, readout_s (s), focal_error_rel,
+    cx_error_px, cy_error_px.
     """
 
     model: str = "ideal"
@@ -120,6 +121,9 @@ class CameraTable:
     exposure_s: float | None = None
     blur_step_px: float | None = None
     readout_s: float | None = None
+    focal_error_rel: float | None = None
+    cx_error_px: float | None = None
+    cy_error_px: float | None = None
 
     def given(self) -> dict:
         """The parameter overrides that are set: name -> value (``model`` is not one)."""
