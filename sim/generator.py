@@ -32,6 +32,7 @@ from sim.render.nocs_map import coord_image, handle_pixel_count, object_pixels_c
 from sim.render.scene_renderer import RenderedFrame, SceneRenderer
 from sim.sensors import DepthView, SensorRig, sensor_rng
 from sim.sensors.calibration_error import has_calibration_error, reported_intrinsics
+from sim.sensors.camera_clock import has_clock_error, reported_timestamps
 from sim.sensors.motion_blur import blurred_color
 from sim.sensors.rolling_shutter import line_delay_s, rolling_shutter_color
 from sim.trajectory import Trajectory, frame_times, make_trajectory
@@ -293,6 +294,7 @@ def _shutter_entry(rig: SensorRig, height: int) -> dict:
 def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled: SettledScene) -> Path:
     """sequence.json, IMU files and the rest of the sequence-level files; commits the folder."""
     imu = rig.simulate_imu(settled.trajectory, float(settled.timestamps_s[-1]), config.seed) if rig.imu else None
+    timestamps = reported_timestamps(settled.timestamps_s, rig.camera.params, sensor_rng(config.seed, "camera_clock"))
     sequence = {
         "schema": SCHEMA,
         "generator": {"name": "mvrope-sim", "version": mvrope.__version__},
@@ -302,7 +304,8 @@ def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled
         **({"intrinsics_true": settled.intrinsics.to_dict()}
            if has_calibration_error(rig.camera.params) else {}),
         "depth_scale": DEPTH_SCALE,
-        "timestamps": settled.timestamps_s.tolist(),
+        "timestamps": timestamps.tolist(),
+        **({"timestamps_true": settled.timestamps_s.tolist()} if has_clock_error(rig.camera.params) else {}),
         "sensors": {"rgb": {"blur_sigma_px": config.render.blur_sigma_px}, **_shutter_entry(rig, config.camera.height),
                     **rig.describe(imu)},
         "physics": {"settled": settled.physics.settled, "sim_time_s": settled.physics.sim_time_s,
@@ -315,4 +318,4 @@ def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled
         sequence["T_cam_imu"] = rig.T_cam_imu.tolist()
         extra_files["imu.csv"] = format_imu_csv(imu.measured).encode()
         extra_files["imu_gt.csv"] = format_imu_csv(imu.truth).encode()
-    return writer.finish(sequence, settled.timestamps_s, settled.T_world_cam, objects_json(settled), extra_files)
+    return writer.finish(sequence, timestamps, settled.T_world_cam, objects_json(settled), extra_files)

@@ -36,13 +36,15 @@ DEPTH_MODELS: dict[str, tuple[type[DepthModel], type]] = {
     "zed": (StereoDepth, StereoParams),
 }
 
-_STREAMS = {"depth": 0x6470, "imu": 0x696D, "camera": 0x6361, "camera_right": 0x6372}  # "dp", "im", "ca", "cr"
+_STREAMS = {"depth": 0x6470, "imu": 0x696D, "camera": 0x6361, "camera_right": 0x6372,
+            "camera_clock": 0x636B}  # "dp", "im", "ca", "cr", "ck"
 _SENSOR_KEY = 0x73656E73  # "sens"
 
 
 def sensor_rng(seed: int, stream: str, index: int = 0) -> np.random.Generator:
     """The random stream of sensor ``stream`` ("depth", "imu", "camera" for the colour image,
-    "camera_right" for the stereo pair's right image) for frame ``index`` of a sequence."""
+    "camera_right" for the stereo pair's right image, "camera_clock" for the frame times' jitter) for
+        frame ``index`` of a sequence."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_SENSOR_KEY, _STREAMS[stream], index)))
 
 
@@ -131,6 +133,9 @@ class SensorRig:
             raise ConfigError(f"{IMU_KEY}.rate_hz: {imu.rate_hz:g} Hz is below the camera's {camera_fps:g} fps")
         camera = make_camera_model(sensors)
         if camera.params is not None:
+            if camera.params.timestamp_jitter_s > 0.1 / camera_fps:
+                raise ConfigError(f"{CAMERA_KEY}.timestamp_jitter_s: {camera.params.timestamp_jitter_s:g} s is above a "
+                                  f"tenth of the frame period of {camera_fps:g} fps: it could reorder frames")
             for key in ("exposure_s", "readout_s"):
                 if getattr(camera.params, key) > 1.0 / camera_fps:
                     raise ConfigError(f"{CAMERA_KEY}.{key}: {getattr(camera.params, key):g} s is longer than the "

@@ -72,6 +72,9 @@ class CameraModelParams:
     focal_error_rel, cx_error_px, cy_error_px : calibration error: the reported fx and fy are the
         true ones times (1 + focal_error_rel) (> -0.5), the principal point is shifted by these
         pixels (:mod:`sim.sensors.calibration_error`)
+    time_offset_s, timestamp_jitter_s : the camera's clock: reported frame times are the true ones
+        (the IMU's clock) plus this offset (s) plus Gaussian jitter of this std (s, >= 0, at most a
+        tenth of the frame period) (:mod:`sim.sensors.camera_clock`)
     """
 
     full_well_e: float = 10000.0
@@ -90,13 +93,15 @@ class CameraModelParams:
     focal_error_rel: float = 0.0
     cx_error_px: float = 0.0
     cy_error_px: float = 0.0
+    time_offset_s: float = 0.0
+    timestamp_jitter_s: float = 0.0
 
     def __post_init__(self):
         def fail(key, problem):
             raise ConfigError(f"{CAMERA_KEY}.{key} must be {problem}, got {getattr(self, key)!r}")
 
         for key in ("full_well_e", "read_noise_e", "gain", "gamma", "exposure_s", "blur_step_px", "readout_s",
-                    "focal_error_rel", "cx_error_px", "cy_error_px"):
+                    "focal_error_rel", "cx_error_px", "cy_error_px", "time_offset_s", "timestamp_jitter_s"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 fail(key, "a finite number")
@@ -114,6 +119,8 @@ class CameraModelParams:
             fail("blur_step_px", "> 0 pixels")
         if not self.readout_s >= 0:
             fail("readout_s", ">= 0 seconds")
+        if not self.timestamp_jitter_s >= 0:
+            fail("timestamp_jitter_s", ">= 0 seconds")
         if not self.focal_error_rel > -0.5:
             fail("focal_error_rel", "> -0.5 (a reported focal length above half the true one)")
         for key, low, high in (("adc_bits", 8, 16), ("jpeg_quality", 1, 100)):
@@ -155,7 +162,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         jpeg=False,            # streamed uncompressed (YUY2 / RGB8) over USB 3
         exposure_s=0.033,      # estimate: the gain above assumes the full 30 fps frame time indoors
         readout_s=0.025,       # estimate: a rolling shutter (datasheet) read in most of the 33 ms frame
-        focal_error_rel=0.003, cx_error_px=1.0, cy_error_px=-0.8),  # estimate: factory calibration residuals
+        focal_error_rel=0.003, cx_error_px=1.0, cy_error_px=-0.8,  # estimate: factory calibration residuals
+        time_offset_s=0.002, timestamp_jitter_s=0.0005),  # estimate: USB frame stamps against a separate IMU
     # Stereolabs ZED 2: two OmniVision OV4689, 2 um pixels (Stereolabs support, "readout time of the
     # ZED 2"), f/1.8 (ZED 2 datasheet); both images of the pair get these numbers.
     "zed2": CameraModelParams(
@@ -169,7 +177,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         jpeg=False,            # side-by-side uncompressed video over USB 3 (ZED 2 datasheet)
         exposure_s=0.033,      # estimate: as for the D435, the same light and frame rate
         readout_s=0.025,       # estimate: rolling shutter, as for the D435
-        focal_error_rel=0.003, cx_error_px=-0.9, cy_error_px=0.7),  # estimate: factory calibration residuals
+        focal_error_rel=0.003, cx_error_px=-0.9, cy_error_px=0.7,  # estimate: factory calibration residuals
+        time_offset_s=0.002, timestamp_jitter_s=0.0003),  # estimate: the built-in IMU, stamped by the host
     # A smartphone's main camera recording video: 1.4 um class stacked BSI sensor (e.g. Sony IMX363),
     # small lens, short exposures and a lossy codec.
     "phone": CameraModelParams(
@@ -184,7 +193,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         jpeg_quality=85,       # estimate: a stand-in for H.264/HEVC at ~15 Mbit/s, 1080p30
         exposure_s=0.0167,     # estimate: phones expose indoor video at 1/60 s and raise the ISO
         readout_s=0.02,        # estimate: phone sensors read a 1080p frame in 15-30 ms
-        focal_error_rel=0.01, cx_error_px=2.5, cy_error_px=-2.0),  # estimate: a generic lens profile, no per-unit calibration
+        focal_error_rel=0.01, cx_error_px=2.5, cy_error_px=-2.0,  # estimate: a generic lens profile, no per-unit calibration
+        time_offset_s=0.015, timestamp_jitter_s=0.002),  # estimate: phone camera-IMU offsets of 10-30 ms are usual
 }
 
 CAMERA_SOURCES: dict[str, str] = {

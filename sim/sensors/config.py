@@ -104,7 +104,7 @@ class CameraTable:
     None keeps the preset's value. Parameters and units as in
     :class:`sim.sensors.camera_model.CameraModelParams`: full_well_e, read_noise_e (electrons), gain,
     adc_bits, bayer, demosaic, tone_curve, gamma, jpeg, jpeg_quality, exposure_s (s), blur_step_px, readout_s (s), focal_error_rel,
-    cx_error_px, cy_error_px.
+    cx_error_px, cy_error_px, time_offset_s (s), timestamp_jitter_s (s).
     """
 
     model: str = "ideal"
@@ -124,6 +124,8 @@ class CameraTable:
     focal_error_rel: float | None = None
     cx_error_px: float | None = None
     cy_error_px: float | None = None
+    time_offset_s: float | None = None
+    timestamp_jitter_s: float | None = None
 
     def given(self) -> dict:
         """The parameter overrides that are set: name -> value (``model`` is not one)."""

@@ -245,10 +245,12 @@ cy = 58.25
 [sensors]
 stereo = true
 """
-CAMERA_TOML = "[sensors.camera]\nmodel = 'd435'\nread_noise_e = 3.0\njpeg = true\njpeg_quality = 80\nexposure_s = 0.0\nreadout_s = 0.0\n"
-"""The D435 with overrides, its motion blur and rolling shutter off (tests/sim/test_motion_blur.py and
-test_rolling_shutter.py have them): each recorded
-image is then the photometric model applied to the rendered one."""
+TIME_EFFECTS_OFF = {"exposure_s": 0.0, "readout_s": 0.0, "time_offset_s": 0.0, "timestamp_jitter_s": 0.0}
+"""The D435's motion blur, rolling shutter and clock off (test_motion_blur.py, test_rolling_shutter.py
+and test_camera_clock.py have them): each recorded image is then the photometric model applied to
+the rendered one, and the ground truth is the ideal camera's."""
+CAMERA_TOML = "[sensors.camera]\nmodel = 'd435'\nread_noise_e = 3.0\njpeg = true\njpeg_quality = 80\n" + "".join(
+    f"{k} = {v}\n" for k, v in TIME_EFFECTS_OFF.items())
 
 
 def digest(path):
@@ -263,8 +265,7 @@ def test_generated_sequences_carry_the_camera_model_and_the_ideal_one_changes_no
     # variants of one scene share its source; the TOML table gives the same sensors as the dataclasses
     d435 = base.replace(sensors=from_toml.sensors)
     ideal = base.replace(sensors=dataclasses.replace(base.sensors, camera=CameraTable(model="ideal")))
-    assert d435.sensors.camera == CameraTable(model="d435", read_noise_e=3.0, jpeg=True, jpeg_quality=80, exposure_s=0.0,
-                                              readout_s=0.0)
+    assert d435.sensors.camera == CameraTable(model="d435", read_noise_e=3.0, jpeg=True, jpeg_quality=80, **TIME_EFFECTS_OFF)
     out = [tmp_path / n for n in ("none", "ideal", "d435")]
     generate_sensor_variants([base, ideal, d435], out)
 
@@ -276,12 +277,11 @@ def test_generated_sequences_carry_the_camera_model_and_the_ideal_one_changes_no
         assert d435_files[name] == none_files[name]  # the camera draws from its own streams
 
     described = noisy.meta["sensors"]["camera"]
-    resolved = dataclasses.replace(CAMERA_PRESETS["d435"], read_noise_e=3.0, jpeg=True, jpeg_quality=80, exposure_s=0.0,
-                                              readout_s=0.0)
+    resolved = dataclasses.replace(CAMERA_PRESETS["d435"], read_noise_e=3.0, jpeg=True, jpeg_quality=80, **TIME_EFFECTS_OFF)
     assert described["model"] == "d435" and described["source"]
     assert described["params"] == dataclasses.asdict(resolved)
     assert noisy.meta["scene"]["sensors"]["camera"] == {"model": "d435", "read_noise_e": 3.0, "jpeg": True,
-                                                        "jpeg_quality": 80, "exposure_s": 0.0, "readout_s": 0.0}
+                                                        "jpeg_quality": 80, **TIME_EFFECTS_OFF}
     again = scene_config_from_dict(json.loads((out[2] / "sequence.json").read_text())["scene"],
                                    source=base.source, base_dir=base.base_dir)
     assert again == d435
