@@ -33,6 +33,8 @@ from sim.render.scene_renderer import RenderedFrame, SceneRenderer
 from sim.sensors import DepthView, SensorRig, sensor_rng
 from sim.sensors.calibration_error import has_calibration_error, reported_intrinsics
 from sim.sensors.camera_clock import has_clock_error, reported_timestamps
+from sim.sensors.camera_model import linear_from_render
+from sim.sensors.exposure_control import AutoExposure, metered_mean, vignetting_gain
 from sim.sensors.motion_blur import blurred_color
 from sim.sensors.rolling_shutter import line_delay_s, rolling_shutter_color
 from sim.trajectory import Trajectory, frame_times, make_trajectory
@@ -207,6 +209,7 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
             blur_sigma_px=base.render.blur_sigma_px, znear_m=base.render.znear_m, zfar_m=base.render.zfar_m,
             floor_rng=np.random.default_rng(np.random.SeedSequence(base.seed, spawn_key=(0x666C,)))))
         render_s = 0.0
+        exposures = [CameraExposure.for_rig(rig, settled.intrinsics, base.camera.fps) for rig in rigs]
         for index, T_world_cam in enumerate(settled.T_world_cam):
             t0 = time.perf_counter()
             rendered = renderer.render(T_world_cam)
@@ -217,7 +220,7 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
             depth_gt_mm = depth_to_png_mm(rendered.depth_m)
             right_views: dict[float, np.ndarray] = {}
             blurred: dict[tuple, np.ndarray] = {}
-            for rig, writer in zip(rigs, writers):
+            for rig, writer, exposure in zip(rigs, writers, exposures):
                 right_rgb = None
                 if rig.T_left_right is not None:
                     if rig.baseline_m not in right_views:
@@ -238,15 +241,19 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                 # the written images are the colour camera's, each of the pair with its own draw.
                 color_rgb, right_out = left_rgb, right_rgb
                 if not rig.camera.is_ideal:
-                    color_rgb = rig.camera.apply(left_rgb, sensor_rng(base.seed, "camera", index))
+                    gain = exposure.gain_for(left_rgb)  # the pair shares the left camera's auto-exposure
+                    color_rgb = rig.camera.apply(left_rgb, sensor_rng(base.seed, "camera", index), gain,
+                                                 exposure.vignette)
                     if right_rgb is not None:
-                        right_out = rig.camera.apply(right_rgb, sensor_rng(base.seed, "camera_right", index))
+                        right_out = rig.camera.apply(right_rgb, sensor_rng(base.seed, "camera_right", index), gain,
+                                                     exposure.vignette)
                 writer.add_frame(index, FrameRecord(
                     color_rgb=color_rgb, depth_mm=depth_to_png_mm(depth_m), depth_gt_mm=depth_gt_mm,
                     mask=rendered.inst_ids, coord_rgb=coord, meta_lines=meta, gt=gt, right_rgb=right_out))
             if progress is not None:
                 progress(index + 1, base.frames)
-        finals = [_finish(writer, config, rig, settled) for config, rig, writer in zip(configs, rigs, writers)]
+        finals = [_finish(writer, config, rig, settled, exposure.gains)
+                  for config, rig, writer, exposure in zip(configs, rigs, writers, exposures)]
     total_s = time.perf_counter() - start
     return [GenerationSummary(
         out_dir=final, n_frames=base.frames,
@@ -291,7 +298,40 @@ def _shutter_entry(rig: SensorRig, height: int) -> dict:
                                      "exposure; row r is exposed over t + r * line_delay_s +- exposure_s / 2"}}
 
 
-def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled: SettledScene) -> Path:
+class CameraExposure:
+    """A rig's colour-camera exposure across the frames of a sequence: its vignetting factor and its
+    auto-exposure gain, one frame after the other (:mod:`sim.sensors.exposure_control`)."""
+
+    def __init__(self, vignette: np.ndarray | None, auto: AutoExposure | None, frame_period_s: float):
+        self.vignette, self.auto, self.frame_period_s = vignette, auto, frame_period_s
+        self.gains: list[float] = []
+        self._next: float | None = None
+
+    @classmethod
+    def for_rig(cls, rig: SensorRig, intrinsics, fps: float) -> "CameraExposure":
+        params = rig.camera.params
+        if params is None:
+            return cls(None, None, 1.0 / fps)
+        vignette = (vignetting_gain(intrinsics.K, intrinsics.height, intrinsics.width, params.vignetting)
+                    if params.vignetting > 0 else None)
+        auto = AutoExposure(params.ae_target, params.ae_time_constant_s) if params.auto_exposure else None
+        return cls(vignette, auto, 1.0 / fps)
+
+    def gain_for(self, rendered_rgb: np.ndarray) -> float:
+        """The gain this frame is exposed with (1 without auto-exposure); meters it for the next."""
+        if self.auto is None:
+            return 1.0
+        signal = linear_from_render(rendered_rgb)
+        if self.vignette is not None:
+            signal = signal * self.vignette[..., None]
+        gain = self.auto.initial_gain(metered_mean(signal)) if self._next is None else self._next
+        self._next = self.auto.next_gain(gain, metered_mean(gain * signal), self.frame_period_s)
+        self.gains.append(gain)
+        return gain
+
+
+def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled: SettledScene,
+            exposure_gains: list[float] | None = None) -> Path:
     """sequence.json, IMU files and the rest of the sequence-level files; commits the folder."""
     imu = rig.simulate_imu(settled.trajectory, float(settled.timestamps_s[-1]), config.seed) if rig.imu else None
     timestamps = reported_timestamps(settled.timestamps_s, rig.camera.params, sensor_rng(config.seed, "camera_clock"))
@@ -308,6 +348,7 @@ def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled
         **({"timestamps_true": settled.timestamps_s.tolist()} if has_clock_error(rig.camera.params) else {}),
         "sensors": {"rgb": {"blur_sigma_px": config.render.blur_sigma_px}, **_shutter_entry(rig, config.camera.height),
                     **rig.describe(imu)},
+        **({"exposure_gains": list(exposure_gains)} if exposure_gains else {}),
         "physics": {"settled": settled.physics.settled, "sim_time_s": settled.physics.sim_time_s,
                     "max_penetration_m": settled.physics.max_penetration_m},
     }

@@ -75,6 +75,10 @@ class CameraModelParams:
     time_offset_s, timestamp_jitter_s : the camera's clock: reported frame times are the true ones
         (the IMU's clock) plus this offset (s) plus Gaussian jitter of this std (s, >= 0, at most a
         tenth of the frame period) (:mod:`sim.sensors.camera_clock`)
+    vignetting : strength of the cos^4 falloff toward the corners (0 none .. 1 the natural law)
+    auto_exposure : scale each frame's signal by a gain that follows scene brightness with a lag
+    ae_target : auto-exposure's target mean linear signal (0 < target < 1)
+    ae_time_constant_s : auto-exposure's lag (s, > 0) (:mod:`sim.sensors.exposure_control`)
     """
 
     full_well_e: float = 10000.0
@@ -95,13 +99,18 @@ class CameraModelParams:
     cy_error_px: float = 0.0
     time_offset_s: float = 0.0
     timestamp_jitter_s: float = 0.0
+    vignetting: float = 0.0
+    auto_exposure: bool = False
+    ae_target: float = 0.18
+    ae_time_constant_s: float = 0.25
 
     def __post_init__(self):
         def fail(key, problem):
             raise ConfigError(f"{CAMERA_KEY}.{key} must be {problem}, got {getattr(self, key)!r}")
 
         for key in ("full_well_e", "read_noise_e", "gain", "gamma", "exposure_s", "blur_step_px", "readout_s",
-                    "focal_error_rel", "cx_error_px", "cy_error_px", "time_offset_s", "timestamp_jitter_s"):
+                    "focal_error_rel", "cx_error_px", "cy_error_px", "time_offset_s", "timestamp_jitter_s",
+                    "vignetting", "ae_target", "ae_time_constant_s"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 fail(key, "a finite number")
@@ -119,6 +128,12 @@ class CameraModelParams:
             fail("blur_step_px", "> 0 pixels")
         if not self.readout_s >= 0:
             fail("readout_s", ">= 0 seconds")
+        if not 0 <= self.vignetting <= 1:
+            fail("vignetting", "in [0, 1]")
+        if not 0 < self.ae_target < 1:
+            fail("ae_target", "in (0, 1)")
+        if not self.ae_time_constant_s > 0:
+            fail("ae_time_constant_s", "> 0 seconds")
         if not self.timestamp_jitter_s >= 0:
             fail("timestamp_jitter_s", ">= 0 seconds")
         if not self.focal_error_rel > -0.5:
@@ -127,7 +142,7 @@ class CameraModelParams:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
                 fail(key, f"an integer in {low}..{high}")
-        for key in ("bayer", "jpeg"):
+        for key in ("bayer", "jpeg", "auto_exposure"):
             if not isinstance(getattr(self, key), bool):
                 fail(key, "true or false")
         if self.demosaic not in DEMOSAIC_METHODS:
@@ -163,7 +178,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         exposure_s=0.033,      # estimate: the gain above assumes the full 30 fps frame time indoors
         readout_s=0.025,       # estimate: a rolling shutter (datasheet) read in most of the 33 ms frame
         focal_error_rel=0.003, cx_error_px=1.0, cy_error_px=-0.8,  # estimate: factory calibration residuals
-        time_offset_s=0.002, timestamp_jitter_s=0.0005),  # estimate: USB frame stamps against a separate IMU
+        time_offset_s=0.002, timestamp_jitter_s=0.0005,  # estimate: USB frame stamps against a separate IMU
+        vignetting=0.5, auto_exposure=True, ae_time_constant_s=0.3),  # estimate: a wide small lens; the ISP's AE
     # Stereolabs ZED 2: two OmniVision OV4689, 2 um pixels (Stereolabs support, "readout time of the
     # ZED 2"), f/1.8 (ZED 2 datasheet); both images of the pair get these numbers.
     "zed2": CameraModelParams(
@@ -178,7 +194,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         exposure_s=0.033,      # estimate: as for the D435, the same light and frame rate
         readout_s=0.025,       # estimate: rolling shutter, as for the D435
         focal_error_rel=0.003, cx_error_px=-0.9, cy_error_px=0.7,  # estimate: factory calibration residuals
-        time_offset_s=0.002, timestamp_jitter_s=0.0003),  # estimate: the built-in IMU, stamped by the host
+        time_offset_s=0.002, timestamp_jitter_s=0.0003,  # estimate: the built-in IMU, stamped by the host
+        vignetting=0.5, auto_exposure=True, ae_time_constant_s=0.3),  # estimate: as for the D435
     # A smartphone's main camera recording video: 1.4 um class stacked BSI sensor (e.g. Sony IMX363),
     # small lens, short exposures and a lossy codec.
     "phone": CameraModelParams(
@@ -194,7 +211,8 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         exposure_s=0.0167,     # estimate: phones expose indoor video at 1/60 s and raise the ISO
         readout_s=0.02,        # estimate: phone sensors read a 1080p frame in 15-30 ms
         focal_error_rel=0.01, cx_error_px=2.5, cy_error_px=-2.0,  # estimate: a generic lens profile, no per-unit calibration
-        time_offset_s=0.015, timestamp_jitter_s=0.002),  # estimate: phone camera-IMU offsets of 10-30 ms are usual
+        time_offset_s=0.015, timestamp_jitter_s=0.002,  # estimate: phone camera-IMU offsets of 10-30 ms are usual
+        vignetting=0.6, auto_exposure=True, ae_time_constant_s=0.15),  # estimate: tiny lens, fast AE
 }
 
 CAMERA_SOURCES: dict[str, str] = {
@@ -279,10 +297,16 @@ def jpeg_round_trip(color_rgb: np.ndarray, quality: int) -> np.ndarray:
     return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
-def apply_camera_model(color_rgb: np.ndarray, params: CameraModelParams, rng: np.random.Generator) -> np.ndarray:
+def apply_camera_model(color_rgb: np.ndarray, params: CameraModelParams, rng: np.random.Generator,
+                       gain: float = 1.0, vignette: np.ndarray | None = None) -> np.ndarray:
     """(H, W, 3) uint8 rendered image -> (H, W, 3) uint8 image as the camera of ``params`` records it
-    (module docstring for the chain). Draws all its randomness from ``rng``."""
+    (module docstring for the chain). ``gain`` (auto-exposure) and ``vignette`` ((H, W) factor)
+    multiply the linear signal first. Draws all its randomness from ``rng``."""
     signal = linear_from_render(color_rgb)
+    if gain != 1.0:
+        signal = signal * gain
+    if vignette is not None:
+        signal = signal * vignette[..., None]
     if params.bayer:
         signal = mosaic_rggb(signal)
     raw = digitise(expose(signal, params, rng), params)
@@ -314,11 +338,12 @@ class CameraModel:
     def is_ideal(self) -> bool:
         return self.params is None
 
-    def apply(self, color_rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def apply(self, color_rgb: np.ndarray, rng: np.random.Generator, gain: float = 1.0,
+              vignette: np.ndarray | None = None) -> np.ndarray:
         """(H, W, 3) uint8 rendered image -> the recorded one; the ideal camera returns an equal copy."""
         if self.params is None:
             return np.array(color_rgb, dtype=np.uint8, copy=True)
-        return apply_camera_model(color_rgb, self.params, rng)
+        return apply_camera_model(color_rgb, self.params, rng, gain, vignette)
 
     def describe(self) -> dict:
         """For sequence.json "sensors": model name, every parameter, and where the numbers come from."""

@@ -104,7 +104,8 @@ class CameraTable:
     None keeps the preset's value. Parameters and units as in
     :class:`sim.sensors.camera_model.CameraModelParams`: full_well_e, read_noise_e (electrons), gain,
     adc_bits, bayer, demosaic, tone_curve, gamma, jpeg, jpeg_quality, exposure_s (s), blur_step_px, readout_s (s), focal_error_rel,
-    cx_error_px, cy_error_px, time_offset_s (s), timestamp_jitter_s (s).
+    cx_error_px, cy_error_px, time_offset_s (s), timestamp_jitter_s (s), vignetting, auto_exposure,
+    ae_target, ae_time_constant_s (s).
     """
 
     model: str = "ideal"
@@ -126,6 +127,10 @@ class CameraTable:
     cy_error_px: float | None = None
     time_offset_s: float | None = None
     timestamp_jitter_s: float | None = None
+    vignetting: float | None = None
+    auto_exposure: bool | None = None
+    ae_target: float | None = None
+    ae_time_constant_s: float | None = None
 
     def given(self) -> dict:
         """The parameter overrides that are set: name -> value (``model`` is not one)."""

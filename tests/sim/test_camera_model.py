@@ -245,12 +245,13 @@ cy = 58.25
 [sensors]
 stereo = true
 """
-TIME_EFFECTS_OFF = {"exposure_s": 0.0, "readout_s": 0.0, "time_offset_s": 0.0, "timestamp_jitter_s": 0.0}
-"""The D435's motion blur, rolling shutter and clock off (test_motion_blur.py, test_rolling_shutter.py
-and test_camera_clock.py have them): each recorded image is then the photometric model applied to
-the rendered one, and the ground truth is the ideal camera's."""
+PHOTOMETRIC_ONLY = {"exposure_s": 0.0, "readout_s": 0.0, "time_offset_s": 0.0, "timestamp_jitter_s": 0.0,
+                    "vignetting": 0.0, "auto_exposure": False}
+"""The D435's motion blur, rolling shutter, clock, vignetting and auto-exposure off (their own test
+files have them): each recorded image is then the photometric model applied to the rendered one,
+and the ground truth is the ideal camera's."""
 CAMERA_TOML = "[sensors.camera]\nmodel = 'd435'\nread_noise_e = 3.0\njpeg = true\njpeg_quality = 80\n" + "".join(
-    f"{k} = {v}\n" for k, v in TIME_EFFECTS_OFF.items())
+    f"{k} = {str(v).lower()}\n" for k, v in PHOTOMETRIC_ONLY.items())
 
 
 def digest(path):
@@ -265,7 +266,7 @@ def test_generated_sequences_carry_the_camera_model_and_the_ideal_one_changes_no
     # variants of one scene share its source; the TOML table gives the same sensors as the dataclasses
     d435 = base.replace(sensors=from_toml.sensors)
     ideal = base.replace(sensors=dataclasses.replace(base.sensors, camera=CameraTable(model="ideal")))
-    assert d435.sensors.camera == CameraTable(model="d435", read_noise_e=3.0, jpeg=True, jpeg_quality=80, **TIME_EFFECTS_OFF)
+    assert d435.sensors.camera == CameraTable(model="d435", read_noise_e=3.0, jpeg=True, jpeg_quality=80, **PHOTOMETRIC_ONLY)
     out = [tmp_path / n for n in ("none", "ideal", "d435")]
     generate_sensor_variants([base, ideal, d435], out)
 
@@ -277,11 +278,11 @@ def test_generated_sequences_carry_the_camera_model_and_the_ideal_one_changes_no
         assert d435_files[name] == none_files[name]  # the camera draws from its own streams
 
     described = noisy.meta["sensors"]["camera"]
-    resolved = dataclasses.replace(CAMERA_PRESETS["d435"], read_noise_e=3.0, jpeg=True, jpeg_quality=80, **TIME_EFFECTS_OFF)
+    resolved = dataclasses.replace(CAMERA_PRESETS["d435"], read_noise_e=3.0, jpeg=True, jpeg_quality=80, **PHOTOMETRIC_ONLY)
     assert described["model"] == "d435" and described["source"]
     assert described["params"] == dataclasses.asdict(resolved)
     assert noisy.meta["scene"]["sensors"]["camera"] == {"model": "d435", "read_noise_e": 3.0, "jpeg": True,
-                                                        "jpeg_quality": 80, **TIME_EFFECTS_OFF}
+                                                        "jpeg_quality": 80, **PHOTOMETRIC_ONLY}
     again = scene_config_from_dict(json.loads((out[2] / "sequence.json").read_text())["scene"],
                                    source=base.source, base_dir=base.base_dir)
     assert again == d435
