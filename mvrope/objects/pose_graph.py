@@ -450,16 +450,23 @@ def _extract(values: gtsam.Values, problem: PoseGraphProblem, objects) -> tuple[
 
 
 def _covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, objects) -> dict:
+    """Marginal (7, 7) covariance per object; None for an object the graph no longer constrains (GNC
+    dropped every factor on its pose or its scale: its keys are not in the graph's Bayes tree)."""
     out: dict[int, np.ndarray | None] = {k: None for k in objects}
+    in_graph = set(graph.keyVector())
     try:
         marginals = gtsam.Marginals(graph, values)
-        for k in objects:
-            cov = np.zeros((7, 7))
-            cov[:6, :6] = marginals.marginalCovariance(object_key(k))
-            cov[6, 6] = marginals.marginalCovariance(scale_key(k))[0, 0]
-            out[k] = cov if np.isfinite(cov).all() else None
     except RuntimeError as exc:  # gtsam's IndeterminantLinearSystemException
         logger.warning("pose graph: no marginal covariances (%s)", " ".join(str(exc).split())[:200])
+        return out
+    for k in objects:
+        if object_key(k) not in in_graph or scale_key(k) not in in_graph:
+            logger.info("pose graph: object %d has no inlier factor left on its pose or scale: no covariance", k)
+            continue
+        cov = np.zeros((7, 7))
+        cov[:6, :6] = marginals.marginalCovariance(object_key(k))
+        cov[6, 6] = marginals.marginalCovariance(scale_key(k))[0, 0]
+        out[k] = cov if np.isfinite(cov).all() else None
     return out
 
 

@@ -302,3 +302,23 @@ def test_gtsam_between_error_is_in_the_measured_object_frame():
     values.insert(1, gtsam.Pose3(T_obj))
     f = gtsam.BetweenFactorPose3(0, 1, gtsam.Pose3(Z), gtsam.noiseModel.Unit.Create(6))
     assert np.allclose(f.unwhitenedError(values), [0, 0.4, 0, 0, 0, 0], atol=1e-12)
+
+
+def test_an_object_whose_factors_were_all_dropped_gets_no_covariance_instead_of_an_error():
+    """GNC can drop every factor on an object's pose or scale; the final graph then lacks its keys
+    and gtsam's marginals would raise. The other objects keep their covariances."""
+    from mvrope.objects.pose_graph import _covariances, build_graph, object_key, scale_key
+
+    rng = np.random.default_rng(8)
+    T_world_cam = {0: look_at([0.5, 0.2, 0.4], [0, 0, 0])}
+    edges = tuple(ObjectEdge(0, k, pose(random_rotation(rng), [0.1 * k, 0.0, 0.6]), np.eye(6) * 1e-6,
+                             np.log(0.2), 1e-4) for k in (0, 1))
+    g = build_graph(PoseGraphProblem(T_world_cam, (), edges), PoseGraphConfig(loss="l2"))
+    kept = gtsam.NonlinearFactorGraph()
+    for i in range(g.graph.size()):
+        factor = g.graph.at(i)
+        if not {object_key(1), scale_key(1)} & set(factor.keys()):
+            kept.add(factor)
+    cov = _covariances(kept, g.values, [0, 1])
+    assert cov[1] is None
+    assert cov[0] is not None and np.isfinite(cov[0]).all() and np.all(np.linalg.eigvalsh(cov[0]) > 0)

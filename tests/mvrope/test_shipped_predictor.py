@@ -15,17 +15,17 @@ from training.nocs_dataset import SYMMETRIC_IDS
 
 MAX_SHIPPED_BYTES = 20 * 2**20
 """Issue 12: the checkpoint in the repository stays under 20 MB."""
-MEAN_ERROR_BOUND = 0.03
+MEAN_ERROR_BOUND = 0.025
 """Mean |NOCS error| per instance (box diagonals) on the held-out scene below: the shipped
-checkpoint measured 0.020 (15 instances; the ones before it 0.022 and 0.029), an untrained network 0.31. A
+checkpoint measured 0.019 (15 instances; the ones before it 0.020, 0.022 and 0.029), an untrained network 0.31. A
 retrained checkpoint that lands more than a third worse than the shipped one fails here."""
 SHIPPED_SEGMENTATION_CHANNELS = 24
 """The shipped checkpoint carries the instance-segmentation head (scripts/train_segmenter.sh)."""
-MASK_AP50_BOUND = 60.0
+MASK_AP50_BOUND = 75.0
 """COCO mask AP50 (%) of the shipped segmentation head on the held-out scene below, instances of
 MIN_INSTANCE_PIXELS or more: the mean over its four classes, so each counts 25 points. Measured
-75.0 (bottle, bowl and camera 100, the can 0: read as a bottle, the head's known confusion); a head
-that loses one more class, or much of two, fails."""
+91.6 (bottle, bowl and camera 100, the can 66; the head before 75.0, its can 0: read as a bottle);
+a head no better than the one before it (75.0: one class lost) fails."""
 
 
 def test_shipped_checkpoint_is_small_and_is_the_documented_network():

@@ -97,11 +97,12 @@ def test_tum_recording_with_a_mask_folder_runs_the_whole_pipeline(recording, cap
 
 PREDICTED_CENTRE_ERROR_M = CENTRE_ERROR_M
 """With no masks at all the shipped segmentation head finds the objects: every generated one within
-the same 10 cm of a fused object. Measured: bowl 2.3 mm, bottle 4.9 mm, can 11 mm, camera 29 mm."""
+the same 10 cm of a fused object. Measured: bowl 3.8 mm, bottle 3.4 mm, can 11 mm, camera 15 mm (the
+checkpoint before: 2.3, 4.9, 11, 29 mm)."""
 SEGMENTER_CLASSES = pytest.mark.xfail(strict=True, reason=(
-    "the shipped segmentation head finds every object here but names two wrongly: the camera as a "
-    "laptop and the can as a bottle (its per-pixel category IoU is 0.41 against 0.83 for foreground; "
-    "mask AP50 for cans 4.7 on 400 held-out views, benchmarks/bench_segmenter.py)"))
+    "the shipped segmentation head finds every object here but names the can a bottle (mask AP50 for "
+    "cans 14.4 on 400 held-out views, benchmarks/bench_segmenter.py; the checkpoint before also named "
+    "the camera a laptop)"))
 
 
 @pytest.fixture(scope="module")
