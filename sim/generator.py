@@ -33,9 +33,7 @@ from sim.render.scene_renderer import RenderedFrame, SceneRenderer
 from sim.sensors import DepthView, SensorRig, sensor_rng
 from sim.sensors.calibration_error import has_calibration_error, reported_intrinsics
 from sim.sensors.camera_clock import has_clock_error, reported_timestamps
-from sim.sensors.camera_model import linear_from_render
-from sim.sensors.exposure_control import AutoExposure, metered_mean, vignetting_gain
-from sim.sensors.motion_blur import blurred_color
+from sim.sensors.exposure_control import CameraExposure
 from sim.sensors.rolling_shutter import line_delay_s, rolling_shutter_color
 from sim.trajectory import Trajectory, frame_times, make_trajectory
 
@@ -275,13 +273,9 @@ def _blurred(cache: dict, renderer: SceneRenderer, settled: SettledScene, index:
         def pose_at(times):
             return settled.trajectory.T_world_cam(np.asarray(times, dtype=np.float64)).reshape(-1, 4, 4) @ offset
 
-        t, K = float(settled.timestamps_s[index]), settled.intrinsics.K
-        if params.readout_s > 0:
-            cache[key], n = rolling_shutter_color(renderer.render_color, pose_at, t, params.exposure_s,
-                                                  params.readout_s, K, depth_m, params.blur_step_px)
-        else:
-            cache[key], n = blurred_color(renderer.render_color, pose_at, t, params.exposure_s, K, depth_m,
-                                          params.blur_step_px)
+        cache[key], n = rolling_shutter_color(renderer.render_color, pose_at, float(settled.timestamps_s[index]),
+                                              params.exposure_s, params.readout_s, settled.intrinsics.K, depth_m,
+                                              params.blur_step_px)
         log.debug("frame %d: %d sub-frame renders", index, n)
     return cache[key]
 
@@ -296,38 +290,6 @@ def _shutter_entry(rig: SensorRig, height: int) -> dict:
                         "kind": "rolling" if rig.readout_s > 0 else "global",
                         "pose_time": "a frame's timestamp and pose are its first row's at the middle of its "
                                      "exposure; row r is exposed over t + r * line_delay_s +- exposure_s / 2"}}
-
-
-class CameraExposure:
-    """A rig's colour-camera exposure across the frames of a sequence: its vignetting factor and its
-    auto-exposure gain, one frame after the other (:mod:`sim.sensors.exposure_control`)."""
-
-    def __init__(self, vignette: np.ndarray | None, auto: AutoExposure | None, frame_period_s: float):
-        self.vignette, self.auto, self.frame_period_s = vignette, auto, frame_period_s
-        self.gains: list[float] = []
-        self._next: float | None = None
-
-    @classmethod
-    def for_rig(cls, rig: SensorRig, intrinsics, fps: float) -> "CameraExposure":
-        params = rig.camera.params
-        if params is None:
-            return cls(None, None, 1.0 / fps)
-        vignette = (vignetting_gain(intrinsics.K, intrinsics.height, intrinsics.width, params.vignetting)
-                    if params.vignetting > 0 else None)
-        auto = AutoExposure(params.ae_target, params.ae_time_constant_s) if params.auto_exposure else None
-        return cls(vignette, auto, 1.0 / fps)
-
-    def gain_for(self, rendered_rgb: np.ndarray) -> float:
-        """The gain this frame is exposed with (1 without auto-exposure); meters it for the next."""
-        if self.auto is None:
-            return 1.0
-        signal = linear_from_render(rendered_rgb)
-        if self.vignette is not None:
-            signal = signal * self.vignette[..., None]
-        gain = self.auto.initial_gain(metered_mean(signal)) if self._next is None else self._next
-        self._next = self.auto.next_gain(gain, metered_mean(gain * signal), self.frame_period_s)
-        self.gains.append(gain)
-        return gain
 
 
 def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled: SettledScene,

@@ -101,15 +101,6 @@ def mask_box_and_crop(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return box, np.array(mask[box[1]:box[3], box[0]:box[2]], dtype=bool)
 
 
-def class_vote(observations: Sequence[ObjectObservation]) -> int:
-    """The class id with the largest summed segmentation score over the observations (ties: the
-    one seen first)."""
-    votes: dict[int, float] = {}
-    for obs in observations:
-        votes[obs.class_id] = votes.get(obs.class_id, 0.0) + obs.score
-    return max(votes, key=votes.get)
-
-
 @dataclass
 class Track:
     """One object's association state. recent : its observations, newest last, within the window;

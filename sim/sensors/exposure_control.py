@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim.sensors.camera_model import linear_from_render
+
 
 def vignetting_gain(K: np.ndarray, height: int, width: int, strength: float) -> np.ndarray:
     """(H, W) float64 factor on the linear signal: 1 - strength (1 - cos^4 theta)."""
@@ -51,3 +53,36 @@ class AutoExposure:
             return gain
         goal = gain * self.target / metered
         return gain + (1.0 - math.exp(-dt_s / self.time_constant_s)) * (goal - gain)
+
+
+class CameraExposure:
+    """A rig's colour-camera exposure across the frames of a sequence: its vignetting factor and its
+    auto-exposure gain, one frame after the other."""
+
+    def __init__(self, vignette: np.ndarray | None, auto: AutoExposure | None, frame_period_s: float):
+        self.vignette, self.auto, self.frame_period_s = vignette, auto, frame_period_s
+        self.gains: list[float] = []
+        self._next: float | None = None
+
+    @classmethod
+    def for_rig(cls, rig, intrinsics, fps: float) -> "CameraExposure":
+        """For a :class:`sim.sensors.SensorRig` and the true intrinsics; nothing for the ideal camera."""
+        params = rig.camera.params
+        if params is None:
+            return cls(None, None, 1.0 / fps)
+        vignette = (vignetting_gain(intrinsics.K, intrinsics.height, intrinsics.width, params.vignetting)
+                    if params.vignetting > 0 else None)
+        auto = AutoExposure(params.ae_target, params.ae_time_constant_s) if params.auto_exposure else None
+        return cls(vignette, auto, 1.0 / fps)
+
+    def gain_for(self, rendered_rgb: np.ndarray) -> float:
+        """The gain this frame is exposed with (1 without auto-exposure); meters it for the next."""
+        if self.auto is None:
+            return 1.0
+        signal = linear_from_render(rendered_rgb)
+        if self.vignette is not None:
+            signal = signal * self.vignette[..., None]
+        gain = self.auto.initial_gain(metered_mean(signal)) if self._next is None else self._next
+        self._next = self.auto.next_gain(gain, metered_mean(gain * signal), self.frame_period_s)
+        self.gains.append(gain)
+        return gain

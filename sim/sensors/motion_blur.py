@@ -6,6 +6,8 @@ groundtruth.txt is the one at the middle of the exposure). The interval is cut i
 and the scene rendered at each part's middle along the continuous trajectory; the renders are
 averaged in linear light (the renderer encodes sqrt, :data:`RENDER_GAMMA`) and encoded back, which
 is the box-filtered image a global-shutter sensor integrates, up to the sampling of the interval.
+The frame's image itself is made by :func:`sim.sensors.rolling_shutter.rolling_shutter_color`,
+whose zero readout is this global shutter; this module holds the pieces it shares.
 n follows the image motion: the largest displacement of the frame's visible points (from its depth)
 between the exposure's start and end, divided by ``step_px``, so consecutive sub-frames move the
 image by at most about ``step_px`` pixels and the trail has no gaps.
@@ -14,11 +16,10 @@ image by at most about ``step_px`` pixels and the trail has no gaps.
 from __future__ import annotations
 
 import math
-from typing import Callable
 
 import numpy as np
 
-from sim.sensors.camera_model import RENDER_GAMMA
+from sim.sensors.camera_model import RENDER_GAMMA, linear_from_render
 
 MAX_SUBFRAMES = 64
 """The most sub-frame renders per frame (a 64-pixel smear at 1 px steps)."""
@@ -67,28 +68,11 @@ def subframe_count(motion_px: float, step_px: float) -> int:
     return int(min(MAX_SUBFRAMES, max(1, math.ceil(motion_px / step_px))))
 
 
-_LINEAR = (np.arange(256, dtype=np.float64) / 255.0) ** RENDER_GAMMA
-
-
 def accumulate_linear(images: list[np.ndarray]) -> np.ndarray:
     """(H, W, 3) uint8: the mean in linear light of rendered uint8 images, encoded as the renderer
     encodes (sqrt), rounded."""
     total = np.zeros(images[0].shape, dtype=np.float64)
     for image in images:
-        total += _LINEAR[np.asarray(image, dtype=np.uint8)]
+        total += linear_from_render(image)
     encoded = (total / len(images)) ** (1.0 / RENDER_GAMMA)
     return np.clip(np.rint(255.0 * encoded), 0, 255).astype(np.uint8)
-
-
-def blurred_color(render_color: Callable[[np.ndarray], np.ndarray], pose_at: Callable[[np.ndarray], np.ndarray],
-                  t_mid_s: float, exposure_s: float, K: np.ndarray, depth_m: np.ndarray,
-                  step_px: float) -> tuple[np.ndarray, int]:
-    """(image, n sub-frames) of the colour camera exposed for ``exposure_s`` around ``t_mid_s``.
-
-    render_color : T_world_cam (4, 4) -> (H, W, 3) uint8 render; pose_at : (n,) times (s) -> (n, 4, 4)
-    camera poses from the continuous trajectory; depth_m : the frame's rendered depth (m) at the
-    middle of the exposure, which sizes the image motion; step_px : the largest image motion between sub-frames (px)."""
-    ends = pose_at(np.array([t_mid_s - 0.5 * exposure_s, t_mid_s, t_mid_s + 0.5 * exposure_s]))
-    n = subframe_count(max_image_motion_px(ends[1], depth_m, K, ends[0], ends[2]), step_px)
-    poses = pose_at(subframe_times(t_mid_s, exposure_s, n))
-    return accumulate_linear([render_color(T) for T in poses]), n

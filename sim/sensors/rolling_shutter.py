@@ -7,8 +7,8 @@ groundtruth.txt is the first row's, at t. The scene is rendered at N sub-frame t
 over the whole span ``[t - T/2, t + readout_s + T/2]``, N chosen so that consecutive renders move
 the image by at most ``step_px`` (sized from the frame's depth, at most MAX_RENDERS); each row
 then takes the mean in linear light of the renders inside its own exposure window (the nearest
-one when T = 0). With ``readout_s = 0`` this is :func:`sim.sensors.motion_blur.blurred_color`
-exactly. A vertical edge moving sideways at v px/s is sheared by v * line_delay_s px per row.
+one when T = 0). With ``readout_s = 0`` this is a global shutter's motion blur
+(:mod:`sim.sensors.motion_blur`). A vertical edge moving sideways at v px/s is sheared by v * line_delay_s px per row.
 """
 
 from __future__ import annotations
@@ -18,13 +18,10 @@ from typing import Callable
 
 import numpy as np
 
-from sim.sensors.camera_model import RENDER_GAMMA
-from sim.sensors.motion_blur import max_image_motion_px, subframe_count
+from sim.sensors.motion_blur import accumulate_linear, max_image_motion_px, subframe_count, subframe_times
 
 MAX_RENDERS = 128
 """The most renders per frame (exposure and readout together)."""
-
-_LINEAR = (np.arange(256, dtype=np.float64) / 255.0) ** RENDER_GAMMA
 
 
 def line_delay_s(readout_s: float, height: int) -> float:
@@ -60,16 +57,11 @@ def rolling_shutter_color(render_color: Callable[[np.ndarray], np.ndarray],
     ends = pose_at(np.array([t_s, start, stop]))
     n = min(MAX_RENDERS, subframe_count(max_image_motion_px(ends[0], depth_m, K, ends[1], ends[2]), step_px))
     step_s = (stop - start) / n
-    poses = pose_at(start + (np.arange(n) + 0.5) * step_s)
+    poses = pose_at(subframe_times(0.5 * (start + stop), stop - start, n))
     renders = [np.asarray(render_color(T), dtype=np.uint8) for T in poses]
     lo, hi = row_sample_ranges(height, t_s, exposure_s, readout_s, start, step_s, n)
-    out = np.empty(renders[0].shape, dtype=np.float64)
+    out = np.empty(renders[0].shape, dtype=np.uint8)
     changes = np.flatnonzero((np.diff(lo) != 0) | (np.diff(hi) != 0)) + 1
     for first, last in zip(np.r_[0, changes], np.r_[changes, height]):
-        a, b = int(lo[first]), int(hi[first])
-        total = np.zeros(out[first:last].shape)
-        for image in renders[a:b + 1]:
-            total += _LINEAR[image[first:last]]
-        out[first:last] = total / (b - a + 1)
-    encoded = out ** (1.0 / RENDER_GAMMA)
-    return np.clip(np.rint(255.0 * encoded), 0, 255).astype(np.uint8), n
+        out[first:last] = accumulate_linear([image[first:last] for image in renders[lo[first]:hi[first] + 1]])
+    return out, n

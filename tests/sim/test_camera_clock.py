@@ -25,7 +25,7 @@ def test_offset_alone_shifts_every_time_exactly():
     true = np.arange(10) / 30.0
     got = reported_timestamps(true, CameraModelParams(time_offset_s=0.004), np.random.default_rng(0))
     assert np.array_equal(got, true + 0.004)
-    assert reported_timestamps(true, None, np.random.default_rng(0)) is not None
+    assert np.array_equal(reported_timestamps(true, None, np.random.default_rng(0)), true)  # the ideal camera
     assert not has_clock_error(CameraModelParams()) and has_clock_error(CameraModelParams(timestamp_jitter_s=1e-4))
 
 

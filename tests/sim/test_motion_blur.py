@@ -13,8 +13,9 @@ from mvrope.io.sequence_folder import SequenceFolder
 from sim.generator import generate_sensor_variants
 from sim.sensors.camera_model import CAMERA_PRESETS, RENDER_GAMMA
 from sim.sensors.config import CameraTable
-from sim.sensors.motion_blur import (MAX_SUBFRAMES, accumulate_linear, blurred_color, max_image_motion_px,
-                                     subframe_count, subframe_times)
+from sim.sensors.motion_blur import (MAX_SUBFRAMES, accumulate_linear, max_image_motion_px, subframe_count,
+                                     subframe_times)
+from sim.sensors.rolling_shutter import rolling_shutter_color
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
 W, H = 640, 480
@@ -89,7 +90,7 @@ def test_a_moving_line_leaves_a_trail_of_image_speed_times_exposure_with_its_ene
     sub-frame step (1 px), keeps the line's linear energy (to the 8-bit rounding of each column)
     and is centred on the line's position at the middle of the exposure (the frame's pose)."""
     depth = np.full((8, W), DEPTH_M)
-    image, n = blurred_color(line_renderer, sideways_poses, 0.0, exposure_s, K, depth, step_px=1.0)
+    image, n = rolling_shutter_color(line_renderer, sideways_poses, 0.0, exposure_s, 0.0, K, depth, step_px=1.0)
     linear = (image[0, :, 0] / 255.0) ** RENDER_GAMMA
     lit = np.flatnonzero(linear > 0)
     speed_px_s = K[0, 0] * SPEED_M_S / DEPTH_M

@@ -12,7 +12,6 @@ from mvrope.io.sequence_folder import SequenceFolder
 from sim.generator import generate_sensor_variants
 from sim.sensors.camera_model import RENDER_GAMMA
 from sim.sensors.config import CameraTable
-from sim.sensors.motion_blur import blurred_color
 from sim.sensors.rolling_shutter import line_delay_s, rolling_shutter_color, row_sample_ranges
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 99.5], [0.0, 0.0, 1.0]])
@@ -79,15 +78,6 @@ def test_with_an_exposure_every_row_is_blurred_around_its_own_time():
     expected = X0 - SPEED_PX_S * np.arange(H) * line_delay_s(0.02, H)
     assert np.abs(centre - expected).max() <= 0.75
     assert np.abs(linear.sum(axis=1) - 1.0).max() < 4 / 255
-
-
-def test_zero_readout_is_the_global_shutter_blur_exactly():
-    depth = np.full((H, W), DEPTH_M)
-    rolling, n_rolling = rolling_shutter_color(line_renderer, sideways_poses, 0.1, 0.02, 0.0, K, depth, 1.0)
-    blurred, n_blurred = blurred_color(line_renderer, sideways_poses, 0.1, 0.02, K, depth, 1.0)
-    assert n_rolling == n_blurred and np.array_equal(rolling, blurred)
-
-
 
 
 def test_generated_sequence_records_the_line_delay_and_keeps_the_ground_truth(tmp_path, tiny_scene):
