@@ -19,20 +19,23 @@ from typing import Callable
 import numpy as np
 
 import mvrope
+from mvrope.errors import ConfigError
 from mvrope.geometry.transforms import invert_transform
 from mvrope.io.imu_csv import format_imu_csv
 from mvrope.io.sequence_folder import (DEPTH_SCALE, SCHEMA, FrameRecord, SequenceWriter,
                                        depth_to_png_mm, frame_stem)
-from mvrope.types import CATEGORY_IDS, SYMMETRIC_CATEGORIES, Intrinsics
+from mvrope.types import BACKGROUND_ID, CATEGORY_IDS, SYMMETRIC_CATEGORIES, Intrinsics
 from scenes.build import build_scene
 from scenes.scene import Scene
 from sim.config import SceneConfig
 from sim.physics import SettleResult, settle
+from sim.render.lens_warp import LensWarp
 from sim.render.nocs_map import coord_image, handle_pixel_count, object_pixels_canonical
 from sim.render.scene_renderer import RenderedFrame, SceneRenderer
 from sim.sensors import DepthView, SensorRig, sensor_rng
 from sim.sensors.calibration_error import has_calibration_error, reported_intrinsics
 from sim.sensors.camera_clock import has_clock_error, reported_timestamps
+from sim.sensors.camera_model import CAMERA_KEY
 from sim.sensors.exposure_control import CameraExposure
 from sim.sensors.rolling_shutter import line_delay_s, rolling_shutter_color
 from sim.trajectory import Trajectory, frame_times, make_trajectory
@@ -95,15 +98,16 @@ def frame_ground_truth(settled: SettledScene, rendered: RenderedFrame, T_world_c
 
 
 def view_ground_truth(scene: Scene, T_world_obj: dict[int, np.ndarray], K: np.ndarray, rendered: RenderedFrame,
-                      T_world_cam: np.ndarray, handle_min_pixels: int,
-                      rng: np.random.Generator) -> tuple[np.ndarray, tuple[str, ...], dict]:
+                      T_world_cam: np.ndarray, handle_min_pixels: int, rng: np.random.Generator,
+                      rays: np.ndarray | None = None) -> tuple[np.ndarray, tuple[str, ...], dict]:
     """:func:`frame_ground_truth` of a view of ``scene`` (objects at ``T_world_obj``) through a
-    camera ``K`` (3x3) of its own."""
+    camera ``K`` (3x3) of its own; ``rays`` (H, W, 2): each pixel's normalised ray, for a distorted
+    image (then K is not used)."""
     objects = {o.inst_id: o for o in scene.objects}
     T_cam_world = invert_transform(T_world_cam)
     T_cam_obj = {i: T_cam_world @ T_world_obj[i] for i in objects}
     pixels = object_pixels_canonical(rendered.depth_m, rendered.inst_ids, K,
-                                     T_cam_obj, {i: o.scale_m for i, o in objects.items()})
+                                     T_cam_obj, {i: o.scale_m for i, o in objects.items()}, rays)
     visible = pixels.visible_ids()  # every rendered surface has depth, so these are the mask's ids
     meta, class_ids, RTs, scales, handles = [], [], [], [], []
     for i in visible:
@@ -187,9 +191,9 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                              settled: SettledScene | None = None) -> list[GenerationSummary]:
     """Sequences of one scene, trajectory and seed that differ only in their ``[sensors]``.
 
-    The scene is built and settled once, each frame rendered once (and each distinct right view
-    once), then measured by every variant's sensors, each drawing the same random streams of the
-    seed. Every folder is written atomically; an error while rendering leaves none of them.
+    The scene is built and settled once, each frame rendered once per lens (and each distinct
+    right view once), then measured by every variant's sensors, each drawing the same random
+    streams of the seed. Every folder is written atomically; an error while rendering leaves none of them.
     """
     if not configs or len(configs) != len(out_dirs):
         raise ValueError("need one output folder per config")
@@ -197,44 +201,23 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
     if not all(_same_scene(c, base) for c in configs):
         raise ValueError("sensor variants must share everything but their [sensors] table")
     rigs = [SensorRig.from_config(c.sensors, c.camera.fps) for c in configs]  # validates before writing
+    warps = _lens_warps(rigs, intrinsics_from_config(base))
     start = time.perf_counter()
     with contextlib.ExitStack() as stack:
         writers = [stack.enter_context(SequenceWriter(d, overwrite=overwrite)) for d in out_dirs]
         if settled is None:
             settled = prepare_scene(base)
-        renderer = stack.enter_context(SceneRenderer(
-            settled.scene, settled.physics.T_world_obj, settled.physics.T_world_distractor, settled.intrinsics,
-            blur_sigma_px=base.render.blur_sigma_px, znear_m=base.render.znear_m, zfar_m=base.render.zfar_m,
-            floor_rng=np.random.default_rng(np.random.SeedSequence(base.seed, spawn_key=(0x666C,)))))
-        render_s = 0.0
-        exposures = [CameraExposure.for_rig(rig, settled.intrinsics, base.camera.fps) for rig in rigs]
+        sources = {lens: _ViewSource(stack, settled, base, warp) for lens, warp in warps.items()}
+        exposures = [CameraExposure.for_rig(rig, settled.intrinsics, base.camera.fps,
+                                            sources[rig.camera.lens].rays) for rig in rigs]
         for index, T_world_cam in enumerate(settled.T_world_cam):
-            t0 = time.perf_counter()
-            rendered = renderer.render(T_world_cam)
-            render_s += time.perf_counter() - t0
-            coord, meta, gt = frame_ground_truth(settled, rendered, T_world_cam, base.render.handle_min_pixels,
-                                                 frame_rng(base.seed, index))
-            gt["image_path"] = frame_stem(index)
-            depth_gt_mm = depth_to_png_mm(rendered.depth_m)
-            right_views: dict[float, np.ndarray] = {}
-            blurred: dict[tuple, np.ndarray] = {}
+            for source in sources.values():
+                source.start_frame(index, T_world_cam)
             for rig, writer, exposure in zip(rigs, writers, exposures):
-                right_rgb = None
-                if rig.T_left_right is not None:
-                    if rig.baseline_m not in right_views:
-                        t0 = time.perf_counter()
-                        right_views[rig.baseline_m] = renderer.render_color(T_world_cam @ rig.T_left_right)
-                        render_s += time.perf_counter() - t0
-                    right_rgb = right_views[rig.baseline_m]
-                left_rgb = rendered.color_rgb
-                if rig.exposure_s > 0 or rig.readout_s > 0:  # motion blur, rolling shutter: sub-frame renders
-                    t0 = time.perf_counter()
-                    left_rgb = _blurred(blurred, renderer, settled, index, rig, rendered.depth_m, None)
-                    if right_rgb is not None:
-                        right_rgb = _blurred(blurred, renderer, settled, index, rig, rendered.depth_m, rig.T_left_right)
-                    render_s += time.perf_counter() - t0
-                view = DepthView(rendered.depth_m, left_rgb, settled.intrinsics, right_rgb, rig.baseline_m)
-                depth_m = rig.depth.measure(view, sensor_rng(base.seed, "depth", index))
+                source = sources[rig.camera.lens]
+                left_rgb, right_rgb = source.color(rig), source.right(rig)
+                depth_m = source.register(rig.depth.measure(source.depth_view(rig, left_rgb, right_rgb),
+                                                            sensor_rng(base.seed, "depth", index)))
                 # The depth models see the rendered images (stereo matching adds its own image noise);
                 # the written images are the colour camera's, each of the pair with its own draw.
                 color_rgb, right_out = left_rgb, right_rgb
@@ -246,12 +229,14 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                         right_out = rig.camera.apply(right_rgb, sensor_rng(base.seed, "camera_right", index), gain,
                                                      exposure.vignette)
                 writer.add_frame(index, FrameRecord(
-                    color_rgb=color_rgb, depth_mm=depth_to_png_mm(depth_m), depth_gt_mm=depth_gt_mm,
-                    mask=rendered.inst_ids, coord_rgb=coord, meta_lines=meta, gt=gt, right_rgb=right_out))
+                    color_rgb=color_rgb, depth_mm=depth_to_png_mm(depth_m), depth_gt_mm=source.depth_gt_mm,
+                    mask=source.frame.inst_ids, coord_rgb=source.coord, meta_lines=source.meta, gt=source.gt,
+                    right_rgb=right_out))
             if progress is not None:
                 progress(index + 1, base.frames)
         finals = [_finish(writer, config, rig, settled, exposure.gains)
                   for config, rig, writer, exposure in zip(configs, rigs, writers, exposures)]
+        render_s = sum(source.render_s for source in sources.values())
     total_s = time.perf_counter() - start
     return [GenerationSummary(
         out_dir=final, n_frames=base.frames,
@@ -260,24 +245,125 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
         render_s=render_s, total_s=total_s) for final in finals]
 
 
-def _blurred(cache: dict, renderer: SceneRenderer, settled: SettledScene, index: int, rig: SensorRig,
-             depth_m: np.ndarray, T_left_right: np.ndarray | None) -> np.ndarray:
-    """Frame ``index``'s colour image through the rig's shutter: blurred over its exposure, rows read
-    out over its readout (the right camera of the pair when ``T_left_right`` is given), once per
-    shutter and camera for all variants."""
-    params = rig.camera.params
-    key = (params.exposure_s, params.readout_s, params.blur_step_px, None if T_left_right is None else rig.baseline_m)
-    if key not in cache:
-        offset = np.eye(4) if T_left_right is None else T_left_right
+def _lens_warps(rigs: list[SensorRig], intrinsics: Intrinsics) -> dict:
+    """Each distinct lens of the rigs -> its LensWarp (None -> None: the pinhole camera); a lens that
+    folds the image is a ConfigError."""
+    warps = {}
+    for rig in rigs:
+        lens = rig.camera.lens
+        if lens not in warps:
+            try:
+                warps[lens] = None if lens is None else LensWarp.build(intrinsics, lens)
+            except ValueError as exc:
+                raise ConfigError(f"{CAMERA_KEY}: {exc}") from None
+    return warps
 
-        def pose_at(times):
-            return settled.trajectory.T_world_cam(np.asarray(times, dtype=np.float64)).reshape(-1, 4, 4) @ offset
 
-        cache[key], n = rolling_shutter_color(renderer.render_color, pose_at, float(settled.timestamps_s[index]),
-                                              params.exposure_s, params.readout_s, settled.intrinsics.K, depth_m,
-                                              params.blur_step_px)
-        log.debug("frame %d: %d sub-frame renders", index, n)
-    return cache[key]
+class _ViewSource:
+    """The renders of one camera geometry, frame after frame: the pinhole camera itself, or a
+    lens's pinhole canvas resampled into its distorted image (:mod:`sim.render.lens_warp`). Ground
+    truth (depth, ids, NOCS) is that of the written image; the depth models measure on the
+    rendered (pinhole) images and their depth is registered into the written image, as a depth
+    camera's depth is aligned to a colour camera with a lens. Renders are cached per frame, so
+    variants that share a lens, a baseline or a shutter share them."""
+
+    def __init__(self, stack: contextlib.ExitStack, settled: SettledScene, base: SceneConfig, warp: LensWarp | None):
+        self.settled, self.base, self.warp = settled, base, warp
+        self.render_intrinsics = settled.intrinsics if warp is None else warp.canvas
+        self.rays = None if warp is None else warp.rays
+        self.renderer = stack.enter_context(SceneRenderer(
+            settled.scene, settled.physics.T_world_obj, settled.physics.T_world_distractor, self.render_intrinsics,
+            blur_sigma_px=base.render.blur_sigma_px, znear_m=base.render.znear_m, zfar_m=base.render.zfar_m,
+            floor_rng=np.random.default_rng(np.random.SeedSequence(base.seed, spawn_key=(0x666C,)))))
+        self.render_s = 0.0
+
+    def _timed(self, fn, *args):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        self.render_s += time.perf_counter() - t0
+        return out
+
+    def _out(self, rgb: np.ndarray) -> np.ndarray:
+        return rgb if self.warp is None else self.warp.color(rgb)
+
+    def start_frame(self, index: int, T_world_cam: np.ndarray) -> None:
+        """Render frame ``index`` and its ground truth (coord, meta, gt, depth_gt_mm of the written image)."""
+        self.index, self.T_world_cam = index, T_world_cam
+        self.rendered = self._timed(self.renderer.render, T_world_cam)
+        if self.warp is None:
+            self.frame = self.rendered
+        else:
+            self.frame = RenderedFrame(color_rgb=self.warp.color(self.rendered.color_rgb),
+                                       depth_m=self.warp.nearest(self.rendered.depth_m),
+                                       inst_ids=self.warp.nearest(self.rendered.inst_ids, BACKGROUND_ID))
+        settled = self.settled
+        self.coord, self.meta, self.gt = view_ground_truth(
+            settled.scene, settled.physics.T_world_obj, settled.intrinsics.K, self.frame, T_world_cam,
+            self.base.render.handle_min_pixels, frame_rng(self.base.seed, index), self.rays)
+        self.gt["image_path"] = frame_stem(index)
+        self.depth_gt_mm = depth_to_png_mm(self.frame.depth_m)
+        self._right_renders: dict[float, np.ndarray] = {}
+        self._shuttered: dict[tuple, np.ndarray] = {}
+
+    def _right_render(self, rig: SensorRig) -> np.ndarray | None:
+        """The right camera's instantaneous pinhole render (None without stereo)."""
+        if rig.T_left_right is None:
+            return None
+        if rig.baseline_m not in self._right_renders:
+            self._right_renders[rig.baseline_m] = self._timed(self.renderer.render_color,
+                                                              self.T_world_cam @ rig.T_left_right)
+        return self._right_renders[rig.baseline_m]
+
+    def color(self, rig: SensorRig) -> np.ndarray:
+        """The left image as the rig's lens and shutter form it (before the sensor model)."""
+        if rig.exposure_s > 0 or rig.readout_s > 0:
+            return self._shutter(rig, None)
+        return self.frame.color_rgb
+
+    def right(self, rig: SensorRig) -> np.ndarray | None:
+        """The right image likewise (None without stereo)."""
+        if rig.T_left_right is None:
+            return None
+        if rig.exposure_s > 0 or rig.readout_s > 0:
+            return self._shutter(rig, rig.T_left_right)
+        return self._out(self._right_render(rig))
+
+    def _shutter(self, rig: SensorRig, T_left_right: np.ndarray | None) -> np.ndarray:
+        """The frame through the rig's shutter: blurred over its exposure, rows read out over its
+        readout (the right camera of the pair when ``T_left_right`` is given), once per shutter
+        and camera for all variants."""
+        params = rig.camera.params
+        key = (params.exposure_s, params.readout_s, params.blur_step_px,
+               None if T_left_right is None else rig.baseline_m)
+        if key not in self._shuttered:
+            offset = np.eye(4) if T_left_right is None else T_left_right
+            trajectory = self.settled.trajectory
+
+            def pose_at(times):
+                return trajectory.T_world_cam(np.asarray(times, dtype=np.float64)).reshape(-1, 4, 4) @ offset
+
+            def render_color(T):
+                return self._out(self.renderer.render_color(T))
+
+            t_s = float(self.settled.timestamps_s[self.index])
+            self._shuttered[key], n = self._timed(
+                rolling_shutter_color, render_color, pose_at, t_s, params.exposure_s, params.readout_s,
+                self.render_intrinsics.K, self.rendered.depth_m, params.blur_step_px)
+            log.debug("frame %d: %d sub-frame renders", self.index, n)
+        return self._shuttered[key]
+
+    def depth_view(self, rig: SensorRig, left_rgb: np.ndarray, right_rgb: np.ndarray | None) -> DepthView:
+        """What the rig's depth model measures: the written pair on a pinhole camera; with a lens,
+        the instantaneous pinhole renders of the canvas (a rectified pair, as a stereo camera's
+        depth is matched on rectified images)."""
+        if self.warp is None:
+            return DepthView(self.rendered.depth_m, left_rgb, self.settled.intrinsics, right_rgb, rig.baseline_m)
+        return DepthView(self.rendered.depth_m, self.rendered.color_rgb, self.render_intrinsics,
+                         self._right_render(rig), rig.baseline_m)
+
+    def register(self, depth_m: np.ndarray) -> np.ndarray:
+        """Measured depth of :meth:`depth_view` -> in the written image (nearest pixel through the lens)."""
+        return depth_m if self.warp is None else self.warp.nearest(depth_m)
 
 
 def _shutter_entry(rig: SensorRig, height: int) -> dict:
@@ -297,13 +383,14 @@ def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled
     """sequence.json, IMU files and the rest of the sequence-level files; commits the folder."""
     imu = rig.simulate_imu(settled.trajectory, float(settled.timestamps_s[-1]), config.seed) if rig.imu else None
     timestamps = reported_timestamps(settled.timestamps_s, rig.camera.params, sensor_rng(config.seed, "camera_clock"))
+    lens_entry = {} if rig.camera.lens is None else rig.camera.lens.to_dict()  # the lens beside K (none: pinhole)
     sequence = {
         "schema": SCHEMA,
         "generator": {"name": "mvrope-sim", "version": mvrope.__version__},
         "seed": config.seed,
         "scene": config.to_dict(),
-        "intrinsics": reported_intrinsics(settled.intrinsics, rig.camera.params).to_dict(),
-        **({"intrinsics_true": settled.intrinsics.to_dict()}
+        "intrinsics": {**reported_intrinsics(settled.intrinsics, rig.camera.params).to_dict(), **lens_entry},
+        **({"intrinsics_true": {**settled.intrinsics.to_dict(), **lens_entry}}
            if has_calibration_error(rig.camera.params) else {}),
         "depth_scale": DEPTH_SCALE,
         "timestamps": timestamps.tolist(),

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from mvrope.errors import InputFileError
+from mvrope.geometry.lens_distortion import LensDistortion, Undistorter
 from mvrope.io.atomic import AtomicDirectory, write_failure
 from mvrope.io.frame_files import check_frame_files, check_png_sizes
 from mvrope.io.nocs_coord import coord_png_to_nocs
@@ -291,9 +292,16 @@ class SequenceFolder:
     Every malformed file is an InputFileError naming it; so is a frame file missing where the other
     frames have one, one of a frame beyond the timestamps, or a PNG whose size is not the intrinsics'
     (mvrope.io.frame_files; PNG headers only, so opening stays fast).
+
+    A camera with a lens (sequence.json "intrinsics" with "distortion_model" and
+    "distortion_coeffs", :mod:`mvrope.geometry.lens_distortion`): with ``undistort`` (default) every
+    image of a frame is resampled onto the pinhole camera of the same K and size as it loads (colour
+    bilinear; depth, mask and NOCS nearest), so ``intrinsics`` describes them exactly; ``lens`` is
+    the distortion (None for a pinhole camera) and the Sequence's ``meta["distortion"]`` says what
+    was done.
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, undistort: bool = True):
         self.path = Path(path)
         meta_path = self.path / "sequence.json"
         if not meta_path.is_file():
@@ -306,8 +314,11 @@ class SequenceFolder:
                 raise InputFileError(meta_path, f"missing key {key!r}")
         try:
             self.intrinsics = Intrinsics.from_dict(self.meta["intrinsics"])
-        except (KeyError, TypeError, ValueError, OverflowError) as exc:
+            self.lens = LensDistortion.from_dict(self.meta["intrinsics"])
+        except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as exc:
             raise InputFileError(meta_path, f"bad intrinsics: {exc}") from None
+        I = self.intrinsics
+        self._undistorter = Undistorter(self.lens, I.K, I.width, I.height) if undistort and self.lens else None
         self.timestamps_s = _finite_array(meta_path, "timestamps", self.meta["timestamps"])
         if self.timestamps_s.size == 0:
             raise InputFileError(meta_path, "timestamps: no frames")
@@ -330,10 +341,15 @@ class SequenceFolder:
 
     def to_sequence(self) -> Sequence:
         """The folder as the readers' common in-memory :class:`mvrope.types.Sequence`."""
+        meta = self.meta
+        if self.lens is not None:
+            meta = {**meta, "distortion": {"model": self.lens.model, "coefficients": list(self.lens.coeffs),
+                                           "applied": "undistorted on load onto the same K" if self._undistorter
+                                           else "none: images as recorded"}}
         return Sequence(name=str(self.path), intrinsics=self.intrinsics, timestamps_s=self.timestamps_s,
                         load_frame=self.frame, T_world_cam=self.T_world_cam,
                         T_cam_imu=self.extrinsics.get("T_cam_imu"), T_left_right=self.extrinsics.get("T_left_right"),
-                        meta=self.meta)
+                        meta=meta)
 
     def frame(self, index: int, parts: frozenset[str] | None = None) -> Frame:
         """Frame ``index``; parts : the optional fields to read (mvrope.types.FRAME_PARTS), None = all."""
@@ -362,6 +378,12 @@ class SequenceFolder:
             if coord.shape[:2] != color.shape[:2]:
                 raise InputFileError(coord_path, f"size {coord.shape[1]}x{coord.shape[0]} does not match "
                                                  f"the colour image")
+            if self._undistorter is not None:
+                coord = self._undistorter.nearest(coord)
+        if self._undistorter is not None:
+            self._undistort(optional)
+            color = self._undistorter.color(color)
+        if "nocs" in want and coord_path.is_file() and "mask" in optional:
             optional["nocs"] = coord_png_to_nocs(coord, optional["mask"] != BACKGROUND_ID).astype(np.float32)
         if "mask" not in want:
             optional.pop("mask", None)
@@ -369,6 +391,17 @@ class SequenceFolder:
         T = self.T_world_cam[index] if self.T_world_cam is not None and "T_world_cam" in want else None
         return Frame(index=index, timestamp_s=float(self.timestamps_s[index]), color_rgb=color,
                      T_world_cam=T, instances=instances, **optional)
+
+    def _undistort(self, images: dict) -> None:
+        """The frame's optional images, in place, onto the pinhole camera (see the class docstring)."""
+        u = self._undistorter
+        for key in ("depth_m", "depth_gt_m"):
+            if key in images:
+                images[key] = u.nearest(images[key])
+        if "mask" in images:
+            images["mask"] = u.nearest(images["mask"], BACKGROUND_ID)
+        if "right_rgb" in images:
+            images["right_rgb"] = u.color(images["right_rgb"])
 
     def _instances(self, stem: Path) -> tuple[FrameInstance, ...]:
         meta_path = Path(f"{stem}_meta.txt")

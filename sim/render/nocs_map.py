@@ -44,11 +44,14 @@ class ObjectPixels:
 
 
 def object_pixels_canonical(depth_m: np.ndarray, inst_ids: np.ndarray, K: np.ndarray,
-                            T_cam_obj: dict[int, np.ndarray], scale_m: dict[int, float]) -> ObjectPixels:
+                            T_cam_obj: dict[int, np.ndarray], scale_m: dict[int, float],
+                            rays: np.ndarray | None = None) -> ObjectPixels:
     """Canonical coordinates of every object pixel with depth, grouped by instance id.
 
     depth_m : (H, W) z-depth (m), 0 = none; inst_ids : (H, W) uint8, 255 = background; K : 3x3;
-    T_cam_obj : inst_id -> (4, 4) object-to-camera pose; scale_m : inst_id -> box diagonal (m).
+    T_cam_obj : inst_id -> (4, 4) object-to-camera pose; scale_m : inst_id -> box diagonal (m);
+    rays : (H, W, 2) normalised pinhole coordinates of each pixel's ray, for a distorted image
+        (:class:`sim.render.lens_warp.LensWarp`); then q = z [x, y, 1] and K is not used.
     Pixels are sorted by id (a stable radix sort of uint8) so each instance's points are one
     contiguous block, mapped by one affine transform of q = z [u, v, 1]:
     canonical = (R K^-1 q + t) / scale with [R | t] = T_cam_obj^-1, evaluated by ``cv2.transform``
@@ -68,11 +71,17 @@ def object_pixels_canonical(depth_m: np.ndarray, inst_ids: np.ndarray, K: np.nda
     rows, cols = np.divmod(index, W)
     z = flat_depth[index].astype(np.float32, copy=False)
     q = np.empty((index.size, 3), dtype=np.float32)
-    np.multiply(cols, z, out=q[:, 0], dtype=np.float32, casting="unsafe")
-    np.multiply(rows, z, out=q[:, 1], dtype=np.float32, casting="unsafe")
+    if rays is None:
+        np.multiply(cols, z, out=q[:, 0], dtype=np.float32, casting="unsafe")
+        np.multiply(rows, z, out=q[:, 1], dtype=np.float32, casting="unsafe")
+        K_inv = np.linalg.inv(np.asarray(K, dtype=np.float64))
+    else:
+        xy = rays.reshape(-1, 2)[index]
+        np.multiply(xy[:, 0], z, out=q[:, 0], dtype=np.float32, casting="unsafe")
+        np.multiply(xy[:, 1], z, out=q[:, 1], dtype=np.float32, casting="unsafe")
+        K_inv = np.eye(3)
     q[:, 2] = z
     canonical = np.empty_like(q)
-    K_inv = np.linalg.inv(np.asarray(K, dtype=np.float64))
     counts = np.bincount(ids, minlength=256)
     blocks = {}
     start = 0

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from mvrope.errors import ConfigError
+from mvrope.geometry.lens_distortion import LensDistortion
 
 CAMERA_KEY = "sensors.camera"
 
@@ -79,6 +80,9 @@ class CameraModelParams:
     auto_exposure : scale each frame's signal by a gain that follows scene brightness with a lag
     ae_target : auto-exposure's target mean linear signal (0 < target < 1)
     ae_time_constant_s : auto-exposure's lag (s, > 0) (:mod:`sim.sensors.exposure_control`)
+    distortion_model : the lens: "none" (pinhole), "radtan" (OpenCV k1 k2 p1 p2 [k3]) or "equidistant"
+        (OpenCV fisheye k1 k2 k3 k4) (:mod:`mvrope.geometry.lens_distortion`, :mod:`sim.render.lens_warp`)
+    distortion_coeffs : the model's coefficients; the same lens on both images of a stereo pair
     """
 
     full_well_e: float = 10000.0
@@ -103,6 +107,8 @@ class CameraModelParams:
     auto_exposure: bool = False
     ae_target: float = 0.18
     ae_time_constant_s: float = 0.25
+    distortion_model: str = "none"
+    distortion_coeffs: tuple[float, ...] = ()
 
     def __post_init__(self):
         def fail(key, problem):
@@ -149,6 +155,24 @@ class CameraModelParams:
             fail("demosaic", f"one of {', '.join(DEMOSAIC_METHODS)}")
         if self.tone_curve not in TONE_CURVES:
             fail("tone_curve", f"one of {', '.join(TONE_CURVES)}")
+        if not isinstance(self.distortion_coeffs, (tuple, list)):
+            fail("distortion_coeffs", "a list of numbers")
+        object.__setattr__(self, "distortion_coeffs", tuple(self.distortion_coeffs))
+        if self.distortion_model == "none":
+            if self.distortion_coeffs:
+                fail("distortion_coeffs", "empty with distortion_model 'none'")
+        else:
+            try:
+                self.lens
+            except ValueError as exc:
+                raise ConfigError(f"{CAMERA_KEY}.{exc}") from None
+
+    @property
+    def lens(self) -> LensDistortion | None:
+        """The lens distortion, None for a pinhole lens."""
+        if self.distortion_model == "none":
+            return None
+        return LensDistortion(self.distortion_model, self.distortion_coeffs)
 
     @property
     def raw_max_dn(self) -> int:
@@ -179,7 +203,10 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         readout_s=0.025,       # estimate: a rolling shutter (datasheet) read in most of the 33 ms frame
         focal_error_rel=0.003, cx_error_px=1.0, cy_error_px=-0.8,  # estimate: factory calibration residuals
         time_offset_s=0.002, timestamp_jitter_s=0.0005,  # estimate: USB frame stamps against a separate IMU
-        vignetting=0.5, auto_exposure=True, ae_time_constant_s=0.3),  # estimate: a wide small lens; the ISP's AE
+        vignetting=0.5, auto_exposure=True, ae_time_constant_s=0.3,  # estimate: a wide small lens; the ISP's AE
+        # estimate: librealsense reports the colour stream's model as (inverse) Brown-Conrady; a 69 deg
+        # lens of this size has a few per cent of radial distortion at the corners (0.6 % here at 34 deg)
+        distortion_model="radtan", distortion_coeffs=(0.10, -0.20, 0.0005, -0.0004, 0.10)),
     # Stereolabs ZED 2: two OmniVision OV4689, 2 um pixels (Stereolabs support, "readout time of the
     # ZED 2"), f/1.8 (ZED 2 datasheet); both images of the pair get these numbers.
     "zed2": CameraModelParams(
@@ -195,7 +222,10 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         readout_s=0.025,       # estimate: rolling shutter, as for the D435
         focal_error_rel=0.003, cx_error_px=-0.9, cy_error_px=0.7,  # estimate: factory calibration residuals
         time_offset_s=0.002, timestamp_jitter_s=0.0003,  # estimate: the built-in IMU, stamped by the host
-        vignetting=0.5, auto_exposure=True, ae_time_constant_s=0.3),  # estimate: as for the D435
+        vignetting=0.5, auto_exposure=True, ae_time_constant_s=0.3,  # estimate: as for the D435
+        # estimate: the order of a ZED 2 factory calibration file's left camera (k1 k2 p1 p2 k3); the
+        # SDK rectifies with these, the raw images carry them
+        distortion_model="radtan", distortion_coeffs=(-0.040, 0.009, -0.0002, 0.0001, -0.005)),
     # A smartphone's main camera recording video: 1.4 um class stacked BSI sensor (e.g. Sony IMX363),
     # small lens, short exposures and a lossy codec.
     "phone": CameraModelParams(
@@ -212,7 +242,9 @@ CAMERA_PRESETS: dict[str, CameraModelParams] = {
         readout_s=0.02,        # estimate: phone sensors read a 1080p frame in 15-30 ms
         focal_error_rel=0.01, cx_error_px=2.5, cy_error_px=-2.0,  # estimate: a generic lens profile, no per-unit calibration
         time_offset_s=0.015, timestamp_jitter_s=0.002,  # estimate: phone camera-IMU offsets of 10-30 ms are usual
-        vignetting=0.6, auto_exposure=True, ae_time_constant_s=0.15),  # estimate: tiny lens, fast AE
+        vignetting=0.6, auto_exposure=True, ae_time_constant_s=0.15,  # estimate: tiny lens, fast AE
+        # estimate: phones correct most of their lens in the ISP; what video keeps is a small residual
+        distortion_model="radtan", distortion_coeffs=(0.020, -0.030, 0.0, 0.0, 0.0)),
 }
 
 CAMERA_SOURCES: dict[str, str] = {
@@ -337,6 +369,11 @@ class CameraModel:
     @property
     def is_ideal(self) -> bool:
         return self.params is None
+
+    @property
+    def lens(self) -> LensDistortion | None:
+        """The lens distortion (None: a pinhole lens, as the ideal camera's)."""
+        return None if self.params is None else self.params.lens
 
     def apply(self, color_rgb: np.ndarray, rng: np.random.Generator, gain: float = 1.0,
               vignette: np.ndarray | None = None) -> np.ndarray:

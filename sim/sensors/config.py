@@ -16,6 +16,8 @@ model = "d435"               # ideal | d435 | zed2 | phone
 read_noise_e = 3.0           # optional: override numbers of the chosen camera preset
 jpeg = true
 jpeg_quality = 80
+distortion_model = "radtan"  # none | radtan (k1 k2 p1 p2 [k3]) | equidistant (k1 k2 k3 k4)
+distortion_coeffs = [0.1, -0.2, 0.0, 0.0, 0.1]
 ```
 
 An override that is not a parameter of the chosen model is a :class:`ConfigError` naming the key.
@@ -105,7 +107,7 @@ class CameraTable:
     :class:`sim.sensors.camera_model.CameraModelParams`: full_well_e, read_noise_e (electrons), gain,
     adc_bits, bayer, demosaic, tone_curve, gamma, jpeg, jpeg_quality, exposure_s (s), blur_step_px, readout_s (s), focal_error_rel,
     cx_error_px, cy_error_px, time_offset_s (s), timestamp_jitter_s (s), vignetting, auto_exposure,
-    ae_target, ae_time_constant_s (s).
+    ae_target, ae_time_constant_s (s), distortion_model, distortion_coeffs.
     """
 
     model: str = "ideal"
@@ -131,6 +133,8 @@ class CameraTable:
     auto_exposure: bool | None = None
     ae_target: float | None = None
     ae_time_constant_s: float | None = None
+    distortion_model: str | None = None
+    distortion_coeffs: tuple[float, ...] | None = None
 
     def given(self) -> dict:
         """The parameter overrides that are set: name -> value (``model`` is not one)."""

@@ -23,11 +23,17 @@ import numpy as np
 from sim.sensors.camera_model import linear_from_render
 
 
-def vignetting_gain(K: np.ndarray, height: int, width: int, strength: float) -> np.ndarray:
-    """(H, W) float64 factor on the linear signal: 1 - strength (1 - cos^4 theta)."""
-    u = (np.arange(width, dtype=np.float64) - K[0, 2]) / K[0, 0]
-    v = (np.arange(height, dtype=np.float64) - K[1, 2]) / K[1, 1]
-    cos2 = 1.0 / (1.0 + u[None, :] ** 2 + v[:, None] ** 2)
+def vignetting_gain(K: np.ndarray, height: int, width: int, strength: float,
+                    rays: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) float64 factor on the linear signal: 1 - strength (1 - cos^4 theta). ``rays``: (H, W, 2)
+    normalised pinhole coordinates of each pixel's ray, for a distorted image (K is then not used)."""
+    if rays is None:
+        u = (np.arange(width, dtype=np.float64) - K[0, 2]) / K[0, 0]
+        v = (np.arange(height, dtype=np.float64) - K[1, 2]) / K[1, 1]
+        cos2 = 1.0 / (1.0 + u[None, :] ** 2 + v[:, None] ** 2)
+    else:
+        rays = np.asarray(rays, dtype=np.float64)
+        cos2 = 1.0 / (1.0 + rays[..., 0] ** 2 + rays[..., 1] ** 2)
     return 1.0 - strength * (1.0 - cos2 ** 2)
 
 
@@ -65,12 +71,13 @@ class CameraExposure:
         self._next: float | None = None
 
     @classmethod
-    def for_rig(cls, rig, intrinsics, fps: float) -> "CameraExposure":
-        """For a :class:`sim.sensors.SensorRig` and the true intrinsics; nothing for the ideal camera."""
+    def for_rig(cls, rig, intrinsics, fps: float, rays: np.ndarray | None = None) -> "CameraExposure":
+        """For a :class:`sim.sensors.SensorRig` and the true intrinsics (and the pixels' rays of a
+        distorted image); nothing for the ideal camera."""
         params = rig.camera.params
         if params is None:
             return cls(None, None, 1.0 / fps)
-        vignette = (vignetting_gain(intrinsics.K, intrinsics.height, intrinsics.width, params.vignetting)
+        vignette = (vignetting_gain(intrinsics.K, intrinsics.height, intrinsics.width, params.vignetting, rays)
                     if params.vignetting > 0 else None)
         auto = AutoExposure(params.ae_target, params.ae_time_constant_s) if params.auto_exposure else None
         return cls(vignette, auto, 1.0 / fps)

@@ -50,15 +50,17 @@ def rolling_shutter_color(render_color: Callable[[np.ndarray], np.ndarray],
     """(image, renders) of a rolling-shutter colour camera (see the module docstring).
 
     render_color : T_world_cam (4, 4) -> (H, W, 3) uint8 render; pose_at : (n,) times (s) ->
-    (n, 4, 4) camera poses; t_s : the first row's time (s); depth_m : the frame's depth (m) at t,
-    which sizes the image motion; step_px : the largest image motion between renders (px)."""
-    height = depth_m.shape[0]
+    (n, 4, 4) camera poses; t_s : the first row's time (s); depth_m : the frame's depth (m) at t
+    in the image of K, which sizes the image motion; step_px : the largest image motion between
+    renders (px). The rows are those of the images ``render_color`` returns (a lens's distorted
+    image, resampled from a larger pinhole render of K and depth_m, has its own)."""
     start, stop = t_s - 0.5 * exposure_s, t_s + readout_s + 0.5 * exposure_s
     ends = pose_at(np.array([t_s, start, stop]))
     n = min(MAX_RENDERS, subframe_count(max_image_motion_px(ends[0], depth_m, K, ends[1], ends[2]), step_px))
     step_s = (stop - start) / n
     poses = pose_at(subframe_times(0.5 * (start + stop), stop - start, n))
     renders = [np.asarray(render_color(T), dtype=np.uint8) for T in poses]
+    height = renders[0].shape[0]
     lo, hi = row_sample_ranges(height, t_s, exposure_s, readout_s, start, step_s, n)
     out = np.empty(renders[0].shape, dtype=np.uint8)
     changes = np.flatnonzero((np.diff(lo) != 0) | (np.diff(hi) != 0)) + 1

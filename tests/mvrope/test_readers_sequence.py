@@ -68,8 +68,10 @@ def test_unknown_folders_kinds_and_options_are_errors(tmp_path):
     with pytest.raises(ConfigError, match="kind"):
         read_sequence(tmp_path / "photos", kind="kitti")
     write_project_folder(tmp_path / "seq", np.random.default_rng(1))
-    with pytest.raises(ConfigError, match="unknown option.*undistort"):
-        read_sequence(tmp_path / "seq", undistort=True)
+    with pytest.raises(ConfigError, match="unknown option.*stereo"):
+        read_sequence(tmp_path / "seq", stereo=True)  # the EuRoC reader's
+    with pytest.raises(ConfigError, match="undistort: expected true or false"):
+        read_sequence(tmp_path / "seq", undistort="yes")
 
 
 def test_a_frame_read_for_some_parts_equals_the_full_read_there_and_skips_the_rest(tmp_path):

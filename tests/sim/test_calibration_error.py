@@ -36,7 +36,8 @@ def test_generated_sequence_reports_the_wrong_intrinsics_and_keeps_the_truth(tmp
     exact = dict(focal_error_rel=0.0, cx_error_px=0.0, cy_error_px=0.0)
     generate_sensor_variants([with_camera(**exact), with_camera(focal_error_rel=0.02, cx_error_px=3.0,
                                                                  cy_error_px=-2.0)], out)
-    calibrated, off = SequenceFolder(out[0]), SequenceFolder(out[1])
+    # as recorded: the preset's lens undistorted through the wrong K would differ, which is the point
+    calibrated, off = SequenceFolder(out[0], undistort=False), SequenceFolder(out[1], undistort=False)
     assert calibrated.intrinsics == TRUE and "intrinsics_true" not in calibrated.meta
     assert off.intrinsics == Intrinsics(140.0 * 1.02, 138.0 * 1.02, 84.5, 56.25, 160, 120)
     assert Intrinsics.from_dict(off.meta["intrinsics_true"]) == TRUE

@@ -246,12 +246,12 @@ cy = 58.25
 stereo = true
 """
 PHOTOMETRIC_ONLY = {"exposure_s": 0.0, "readout_s": 0.0, "time_offset_s": 0.0, "timestamp_jitter_s": 0.0,
-                    "vignetting": 0.0, "auto_exposure": False}
-"""The D435's motion blur, rolling shutter, clock, vignetting and auto-exposure off (their own test
+                    "vignetting": 0.0, "auto_exposure": False, "distortion_model": "none", "distortion_coeffs": ()}
+"""The D435's motion blur, rolling shutter, clock, vignetting, auto-exposure and lens off (their own test
 files have them): each recorded image is then the photometric model applied to the rendered one,
 and the ground truth is the ideal camera's."""
 CAMERA_TOML = "[sensors.camera]\nmodel = 'd435'\nread_noise_e = 3.0\njpeg = true\njpeg_quality = 80\n" + "".join(
-    f"{k} = {str(v).lower()}\n" for k, v in PHOTOMETRIC_ONLY.items())
+    f"{k} = {json.dumps(v)}\n" for k, v in PHOTOMETRIC_ONLY.items())
 
 
 def digest(path):
@@ -280,9 +280,10 @@ def test_generated_sequences_carry_the_camera_model_and_the_ideal_one_changes_no
     described = noisy.meta["sensors"]["camera"]
     resolved = dataclasses.replace(CAMERA_PRESETS["d435"], read_noise_e=3.0, jpeg=True, jpeg_quality=80, **PHOTOMETRIC_ONLY)
     assert described["model"] == "d435" and described["source"]
-    assert described["params"] == dataclasses.asdict(resolved)
+    assert described["params"] == json.loads(json.dumps(dataclasses.asdict(resolved)))
     assert noisy.meta["scene"]["sensors"]["camera"] == {"model": "d435", "read_noise_e": 3.0, "jpeg": True,
-                                                        "jpeg_quality": 80, **PHOTOMETRIC_ONLY}
+                                                        "jpeg_quality": 80, **PHOTOMETRIC_ONLY,
+                                                        "distortion_coeffs": []}  # JSON's list
     again = scene_config_from_dict(json.loads((out[2] / "sequence.json").read_text())["scene"],
                                    source=base.source, base_dir=base.base_dir)
     assert again == d435
@@ -310,4 +311,4 @@ def test_every_camera_preset_generates_from_the_command_line(tmp_path, name):
     if name == "ideal":
         assert "camera" not in sequence.meta["sensors"]
     else:
-        assert sequence.meta["sensors"]["camera"]["params"] == dataclasses.asdict(CAMERA_PRESETS[name])
+        assert sequence.meta["sensors"]["camera"]["params"] == json.loads(json.dumps(dataclasses.asdict(CAMERA_PRESETS[name])))

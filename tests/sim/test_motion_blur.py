@@ -2,6 +2,7 @@
 trail a moving point leaves (length = image speed x exposure time), and the generator end to end."""
 
 import dataclasses
+import json
 import hashlib
 
 import numpy as np
@@ -130,8 +131,8 @@ def test_generated_sequences_blur_only_the_colour_images_and_record_the_exposure
     assert blurred["0000_color.png"] != sharp["0000_color.png"]
     assert blurred["0001_right.png"] != sharp["0001_right.png"]
     meta = SequenceFolder(out[1]).meta["sensors"]["camera"]
-    assert meta["params"] == dataclasses.asdict(dataclasses.replace(CAMERA_PRESETS["d435"], exposure_s=0.02,
-                                                                    readout_s=0.0))
+    assert meta["params"] == json.loads(json.dumps(dataclasses.asdict(dataclasses.replace(
+        CAMERA_PRESETS["d435"], exposure_s=0.02, readout_s=0.0))))
     shutter = SequenceFolder(out[1]).meta["sensors"]["shutter"]
     assert shutter["kind"] == "global" and shutter["exposure_s"] == 0.02 and shutter["line_delay_s"] == 0.0
     assert "shutter" not in SequenceFolder(out[0]).meta["sensors"]

@@ -10,15 +10,19 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from mvrope.errors import ConfigError
 from mvrope.io.imu_csv import read_imu_csv
 from mvrope.io.sequence_folder import SequenceFolder
 from mvrope.types import Sequence
 
 
-def read_mvrope_folder(path: str | Path) -> Sequence:
-    """Open a sequence folder written by ``mvrope generate``."""
+def read_mvrope_folder(path: str | Path, *, undistort: bool = True) -> Sequence:
+    """Open a sequence folder written by ``mvrope generate``; ``undistort``: resample the images of
+    a camera with a lens onto its pinhole camera as they load (:class:`SequenceFolder`)."""
+    if not isinstance(undistort, bool):
+        raise ConfigError(f"undistort: expected true or false, got {undistort!r}")
     path = Path(path)
-    sequence = SequenceFolder(path).to_sequence()
+    sequence = SequenceFolder(path, undistort=undistort).to_sequence()
     imu = read_imu_csv(path / "imu.csv") if (path / "imu.csv").is_file() else sequence.imu
     meta = dict(sequence.meta)
     meta["source"] = meta.get("source", "mvrope")
