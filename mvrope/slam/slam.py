@@ -58,8 +58,11 @@ __all__ = ["DenseSlam", "run_slam", "SlamConfig", "ImuSlamConfig", "SLAM_PROFILE
 
 TWO_VIEW_THREADS = 2
 """Threads for the monocular keyframes' two-view depth in finish (the project's 2-core target)."""
-MIN_CONFIDENT_FRACTION = 0.05
-"""A new keyframe's edges need confident flow on at least 5 % of their cells to be judged at all."""
+MIN_CONFIDENCE_MASS = 0.02
+"""A new keyframe's edges need a confidence mass (their flow weights' mean over all their cells) of
+0.02, as much as 2 % of the cells fully confident, to be judged at all. Measured on the demo scene:
+0.13-0.18 with the ideal camera, 0.05-0.10 with the D435 preset (motion blur lowers the texture
+term, sensor noise the photometric and consistency terms)."""
 
 class _Keyframe:
     """Mutable state of one keyframe inside the SLAM."""
@@ -342,13 +345,17 @@ class DenseSlam(ImuCoupling):
         return float(np.median(np.linalg.norm(uv - measured_uv, axis=-1)[ok]) * self.grid.factor)
 
     def _explained_fraction(self, problem: BAProblem, n: int) -> float:
+        """Confidence-weighted fraction of keyframe n's edge cells whose flow the BA's poses and
+        depth reproduce within the Huber threshold (0 without enough confidence to judge)."""
         uv, _, _, valid = reproject(problem, problem.T_cam_world, problem.inv_depth)
         r = np.linalg.norm(problem.target_uv - uv, axis=-1) / self.config.ba.sigma_px
-        confident = valid & (problem.weight > CONFIDENT)
         sel = (problem.ii == n) | (problem.jj == n)
-        if not sel.any() or confident[sel].mean() < MIN_CONFIDENT_FRACTION:
+        if not sel.any():
             return 0.0
-        return float((confident & (r < self.config.ba.huber))[sel].sum() / confident[sel].sum())
+        w = np.where(valid[sel], problem.weight[sel], 0.0)
+        if w.mean() < MIN_CONFIDENCE_MASS:
+            return 0.0
+        return float(np.sum(w * (r[sel] < self.config.ba.huber)) / np.sum(w))
 
     # ---------------------------------------------------------------- output
     def current_poses(self) -> list[tuple[int, np.ndarray]]:

@@ -72,7 +72,7 @@ class SlamConfig:
     """window : newest keyframes whose poses the local BA frees; active : newest keyframes in the
     local BA (the older ones fixed, the gauge); refine_passes : re-measurements of the new edges
     around the BA's prediction; min_inlier_fraction : fraction of a new keyframe's edge cells the BA
-    must explain (of the confident ones, those within the Huber threshold), else it is rejected;
+    must explain (weighted by their flow confidence, those within the Huber threshold), else it is rejected;
     min_texture_fraction : fraction of textured cells a frame needs to be tracked;
     local_iterations : BA steps per pass (DROID: 2); final_iterations : global BA steps in
     finish, at most (0 = none); final_pose_tol : the global BA stops once a step moves no pose

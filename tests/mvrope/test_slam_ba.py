@@ -242,3 +242,32 @@ def test_stereo_extrinsic_that_is_not_a_rectified_x_baseline_is_refused():
     T[1, 3] = 0.01
     with pytest.raises(StereoSetupError):
         baseline_m(T)
+
+
+def test_a_new_keyframe_is_judged_by_its_confidence_weighted_inliers_not_by_a_count_of_confident_cells():
+    # Motion blur and sensor noise lower every flow weight (the D435 preset: a mean of 0.05-0.10
+    # against 0.13-0.18 on the ideal camera), so a keyframe whose flow is weakly confident everywhere
+    # (0.3, below the 0.5 of a "confident" cell) but exactly explained is accepted; one with half its
+    # weight on flow 4 grid px off scores that half; one with too little confidence to judge, 0.
+    from mvrope.slam.slam import MIN_CONFIDENCE_MASS, DenseSlam, SlamConfig
+
+    prob, T_true, d_true = scene_problem(np.random.default_rng(0))
+    exact = dataclasses.replace(prob, T_cam_world=T_true, inv_depth=d_true)
+    slam = DenseSlam(INTR, SlamConfig())
+    new = 3
+    sel = (exact.ii == new) | (exact.jj == new)
+    _, _, _, valid = dense_ba.reproject(exact, T_true, d_true)
+    seen = (exact.weight > 0) & valid
+    weak = dataclasses.replace(exact, weight=0.3 * seen)
+    assert slam._explained_fraction(weak, new) == pytest.approx(1.0, abs=1e-12)
+    off = np.zeros(seen.shape, dtype=bool)
+    off[:, ::2] = True
+    target = exact.target_uv.copy()
+    target[off] += 4.0
+    half = dataclasses.replace(weak, target_uv=target)
+    w = (0.3 * seen)[sel]
+    expected = float(np.sum(w * ~off[sel]) / np.sum(w))
+    assert 0.4 < expected < 0.6
+    assert slam._explained_fraction(half, new) == pytest.approx(expected, abs=1e-12)
+    faint = dataclasses.replace(exact, weight=0.9 * MIN_CONFIDENCE_MASS * seen)
+    assert slam._explained_fraction(faint, new) == 0.0
