@@ -16,7 +16,7 @@ Timings are only a measurement on an otherwise idle machine: the load average is
 
     python benchmarks/bench_camera.py [--frames 90] [--seed 0] [--scales depth stereo imu]
         [--variants ideal noise ... d435 zed2 phone] [--oracle nocs|none] [--speed-frames 20]
-        [--json FILE] [--keep DIR]
+        [--speed-only] [--json FILE] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -147,6 +147,7 @@ def main() -> None:
     parser.add_argument("--oracle", default="nocs", choices=("nocs", "none"),
                         help="nocs: NOCS maps and masks from the ground truth (default); none: the shipped predictor")
     parser.add_argument("--speed-frames", type=int, default=20, help="frames per generator timing (20; 0 skips)")
+    parser.add_argument("--speed-only", action="store_true", help="only the generator's speed")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     parser.add_argument("--keep", help="keep the sequences and runs in this folder (default: a temporary one)")
     args = parser.parse_args()
@@ -159,11 +160,14 @@ def main() -> None:
         root = Path(args.keep) if args.keep else Path(tmp)
         root.mkdir(parents=True, exist_ok=True)
         tables = {name: variants()[name] for name in args.variants}
+        if args.speed_only:
+            tables = {}
         t0 = time.perf_counter()
-        generate_sensor_variants([with_camera(base, t) for t in tables.values()],
-                                 [root / "sequences" / name for name in tables], overwrite=True)
-        print(f"  generated {len(tables)} variants of {args.frames} frames in {time.perf_counter() - t0:.0f} s",
-              flush=True)
+        if tables:
+            generate_sensor_variants([with_camera(base, t) for t in tables.values()],
+                                     [root / "sequences" / name for name in tables], overwrite=True)
+            print(f"  generated {len(tables)} variants of {args.frames} frames in {time.perf_counter() - t0:.0f} s",
+                  flush=True)
         report["variants"] = {name: {k: list(v) if isinstance(v, tuple) else v for k, v in t.items()}
                               for name, t in tables.items()}
         for name in tables:
@@ -186,7 +190,7 @@ def main() -> None:
                       f"{fmt(record['scale_error_pct'], '.2f')} %, {record['frames_not_integrated']} frames lost, "
                       f"10deg5cm {fmt(record['10deg5cm'], '.1f')} ({record['wall_s']:.0f} s)", flush=True)
         if args.speed_frames > 0:
-            presets = [n for n in ("ideal", "d435", "zed2", "phone") if n in tables or n == "ideal"]
+            presets = ["ideal", *(n for n in ("d435", "zed2", "phone") if n in args.variants)]
             report["generator_frames_per_s"] = generator_speed(base, presets, args.speed_frames, root)
     print(f"\ncamera variants on the demo scene (seed {args.seed}, {args.frames} frames, oracle {args.oracle}):")
     print(table(report))

@@ -178,31 +178,36 @@ def pixel_rays(lens: LensDistortion, K: np.ndarray, width: int, height: int) -> 
 
 
 def undistortion_maps(lens: LensDistortion, K: np.ndarray, width: int, height: int,
-                      new_K: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      new_K: np.ndarray | None = None, R: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(map_x, map_y) float32 (H, W) for ``cv2.remap``: the pinhole image of ``new_K`` (default
-    ``K``) from the distorted one of ``K``; each output pixel's source pixel in the distorted image."""
+    ``K``), turned by the rectifying rotation ``R`` (x_rect = R x_cam; default none), from the
+    distorted one of ``K``; each output pixel's source pixel in the distorted image."""
     K = np.asarray(K, dtype=np.float64)
     new_K = K if new_K is None else np.asarray(new_K, dtype=np.float64)
+    R = np.eye(3) if R is None else np.asarray(R, dtype=np.float64)
     size = (int(width), int(height))
     if lens.is_fisheye:
-        return cv2.fisheye.initUndistortRectifyMap(K, lens.cv_coeffs, np.eye(3), new_K, size, cv2.CV_32FC1)
-    return cv2.initUndistortRectifyMap(K, lens.cv_coeffs, None, new_K, size, cv2.CV_32FC1)
+        return cv2.fisheye.initUndistortRectifyMap(K, lens.cv_coeffs, R, new_K, size, cv2.CV_32FC1)
+    return cv2.initUndistortRectifyMap(K, lens.cv_coeffs, R, new_K, size, cv2.CV_32FC1)
 
 
 class Undistorter:
-    """Resamples images of a distorted camera onto its pinhole camera (same K, same size): what
-    the readers do for the stages that need a pinhole. Colour is bilinear; depth, instance ids and
-    NOCS coords take the nearest pixel (no mixing across edges). Output pixels whose ray the
-    distorted image did not see (the rim of a pincushion lens) get ``border_value``. Maps are built
-    on first use."""
+    """Resamples images of a distorted camera onto its pinhole camera (by default the same K, same
+    size; ``new_K`` and a rectifying rotation ``R`` for a stereo pair): what the readers do for the
+    stages that need a pinhole. Colour is bilinear; depth, instance ids and NOCS coords take the
+    nearest pixel (no mixing across edges). Output pixels whose ray the distorted image did not see
+    (the rim of a pincushion lens) get ``border_value``. Maps are built on first use, so a reader
+    that opens a folder with a mistyped resolution fails on its first image, not on huge maps."""
 
-    def __init__(self, lens: LensDistortion, K: np.ndarray, width: int, height: int):
+    def __init__(self, lens: LensDistortion, K: np.ndarray, width: int, height: int,
+                 new_K: np.ndarray | None = None, R: np.ndarray | None = None):
         self.lens, self.K, self.width, self.height = lens, np.asarray(K, dtype=np.float64), int(width), int(height)
+        self.new_K, self.R = new_K, R
         self._maps: tuple[np.ndarray, np.ndarray] | None = None
 
     def _remap(self, image: np.ndarray, interpolation: int, border_value: float) -> np.ndarray:
         if self._maps is None:
-            self._maps = undistortion_maps(self.lens, self.K, self.width, self.height)
+            self._maps = undistortion_maps(self.lens, self.K, self.width, self.height, self.new_K, self.R)
         return cv2.remap(image, self._maps[0], self._maps[1], interpolation, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=border_value)
 

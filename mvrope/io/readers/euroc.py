@@ -50,6 +50,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mvrope.errors import ConfigError, InputFileError
+from mvrope.geometry.lens_distortion import LensDistortion, Undistorter
 from mvrope.geometry.transforms import invert_transform
 from mvrope.io.imu_csv import read_imu_csv
 from mvrope.io.readers._images import check_size, read_image, to_rgb8
@@ -242,21 +243,11 @@ def read_groundtruth_csv(path: Path) -> dict:
             "bias_gyro_rad_s": data[:, 10:13], "bias_accel_m_s2": data[:, 13:16]}
 
 
-class _UndistortMaps:
-    """cv2.remap maps that undistort (and, given R, rotate: rectify) an image of K onto new_K
-    (default: K), built at the first image: only once an image of the calibration's size exists
-    (a typo'd resolution would otherwise build huge maps first)."""
-
-    def __init__(self, K: np.ndarray, distortion: np.ndarray, width: int, height: int,
-                 R: np.ndarray | None = None, new_K: np.ndarray | None = None):
-        self._args = (K, distortion, R, K if new_K is None else new_K, (width, height), cv2.CV_32FC1)
-        self._maps = None
-
-    def remap(self, rgb: np.ndarray) -> np.ndarray:
-        if self._maps is None:
-            self._maps = cv2.initUndistortRectifyMap(*self._args)
-        return cv2.remap(rgb, self._maps[0], self._maps[1], interpolation=cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_CONSTANT)
+def _undistorter(K: np.ndarray, distortion: np.ndarray, width: int, height: int, R: np.ndarray | None = None,
+                 new_K: np.ndarray | None = None) -> Undistorter:
+    """The resampling that undistorts (and, given R, rotates: rectifies) an image of K onto new_K
+    (default: K); its maps are built at the first image."""
+    return Undistorter(LensDistortion("radtan", tuple(distortion)), K, width, height, new_K, R)
 
 
 def stereo_rectification(cam0: dict, cam1: dict, T_left_right: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -304,7 +295,7 @@ class EurocSequence:
         self.timestamps_s = self.ns * 1e-9
         self.left_paths = [mav / "cam0" / "data" / name for name in names]
         I = self.intrinsics
-        self._left_maps = _UndistortMaps(I.K, cam0["distortion"], I.width, I.height) if undistort else None
+        self._left_maps = _undistorter(I.K, cam0["distortion"], I.width, I.height) if undistort else None
         self.meta = {"source": "euroc", "timestamps_ns": self.ns, "T_B_cam0": cam0["T_BS"],
                      "distortion": {"model": cam0["distortion_model"], "coefficients": cam0["distortion"].tolist(),
                                     "applied": "undistorted on load onto the same K" if undistort
@@ -336,8 +327,8 @@ class EurocSequence:
                 R1, R2, self.T_left_right = stereo_rectification(cam0, cam1, self.T_left_right)
                 T_rect_cam0[:3, :3] = R1
                 I = self.intrinsics
-                self._left_maps = _UndistortMaps(I.K, cam0["distortion"], I.width, I.height, R1, I.K)
-                self._right_maps = _UndistortMaps(J.K, cam1["distortion"], J.width, J.height, R2, I.K)
+                self._left_maps = _undistorter(I.K, cam0["distortion"], I.width, I.height, R1, I.K)
+                self._right_maps = _undistorter(J.K, cam1["distortion"], J.width, J.height, R2, I.K)
                 self.meta.update({"R_rect_cam0": R1, "R_rect_cam1": R2})
                 self.meta["distortion"]["applied"] = "undistorted and stereo-rectified on load onto cam0's K"
 
@@ -390,11 +381,11 @@ class EurocSequence:
     def __len__(self) -> int:
         return len(self.ns)
 
-    def _load(self, path: Path, intrinsics: Intrinsics, maps: _UndistortMaps | None) -> np.ndarray:
+    def _load(self, path: Path, intrinsics: Intrinsics, maps: Undistorter | None) -> np.ndarray:
         image = read_image(path)
         check_size(image, intrinsics.width, intrinsics.height, path, "sensor.yaml's resolution")
         rgb = to_rgb8(image, path)
-        return maps.remap(rgb) if maps is not None else rgb
+        return maps.color(rgb) if maps is not None else rgb
 
     def frame(self, index: int, parts: frozenset[str] | None = None) -> Frame:
         """Frame ``index``; parts : the optional fields to read (mvrope.types.FRAME_PARTS), None = all."""
