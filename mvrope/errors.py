@@ -29,3 +29,7 @@ class InputFileError(MvropeError):
 
 class RenderBackendError(MvropeError):
     """No headless OpenGL backend could be started."""
+
+
+class WorkerLostError(MvropeError):
+    """A worker process of a data-set run died (killed, out of memory); what it had finished is kept."""

@@ -1,13 +1,14 @@
-"""``mvrope dataset make``: a NOCS training set (``--kind camera``: CAMERA-style randomised scenes)."""
+"""``mvrope dataset make``: a NOCS training set (``--kind camera``: CAMERA-style randomised scenes) or
+a set of generated sequences (``--kind sequences``), sharded and resumable, on worker processes or Ray."""
 
 from __future__ import annotations
 
 import logging
 
+from mvrope.cli.generate import add_scene_selection, load_config
 from mvrope.errors import ConfigError
 
-KINDS = ("camera",)
-"""Kinds made so far; "sequences" (and --format, --workers, --ray) come with a later issue."""
+KINDS = ("camera", "sequences")
 
 
 def _fractions(text: str) -> tuple[float, ...]:
@@ -22,10 +23,19 @@ def register(sub) -> None:
     verbs = p.add_subparsers(dest="dataset_verb", required=True, metavar="ACTION")
     make = verbs.add_parser("make", help="make (or resume) a training set")
     make.add_argument("--kind", default="camera",
-                      help="camera: randomised scenes in the NOCS CAMERA layout (default: camera)")
+                      help="camera: randomised scenes in the NOCS CAMERA layout; sequences: sequence folders of "
+                           "one scene configuration with their own seeds (default: camera)")
     make.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it exists)")
-    make.add_argument("--images", required=True, type=int, metavar="N",
-                      help="number of images (rounded up to whole scene folders)")
+    make.add_argument("--images", type=int, metavar="N",
+                      help="camera: number of images (rounded up to whole scene folders)")
+    make.add_argument("--scenes", type=int, metavar="N", help="sequences: number of sequences")
+    make.add_argument("--workers", type=int, metavar="N",
+                      help="worker processes (default: the CPU count, at most 2; 1 = this process)")
+    make.add_argument("--ray", metavar="ADDRESS|auto",
+                      help="make the shards on a Ray cluster at ADDRESS, or on a local one (auto); "
+                           "needs the optional extra: pip install '.[ray]'")
+    make.add_argument("--shard-size", type=int, metavar="K",
+                      help="sequences: scenes per shard (default: 4)")
     make.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     make.add_argument("--backgrounds", metavar="DIR",
                       help="folder of jpg/png images shown where no surface is hit (default: procedural)")
@@ -34,16 +44,23 @@ def register(sub) -> None:
     make.add_argument("--split", default="0.9,0.05,0.05", metavar="TRAIN,VAL,TEST",
                       help="shares of the scene folders per split (default: 0.9,0.05,0.05)")
     make.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_scene_selection(make)
     make.set_defaults(func=run)
 
 
 def run(args) -> int:
     from tqdm import tqdm
 
+    if args.kind not in KINDS:
+        raise ConfigError(f"--kind: unknown kind {args.kind!r} (known: {', '.join(KINDS)})")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if args.kind == "sequences":
+        return _make_sequences(args)
+    if args.images is None:
+        raise ConfigError("--kind camera needs --images N")
     from training.camera_dataset import make_camera_dataset
 
-    if args.kind not in KINDS:
-        raise ConfigError(f"--kind: unknown or not yet supported kind {args.kind!r} (supported: {', '.join(KINDS)})")
     # the summary counts scenes that did not come to rest; one warning per scene would bury the bar
     logging.getLogger("sim.physics").setLevel(logging.ERROR)
     bar = tqdm(desc="dataset", unit="img", disable=args.no_progress, leave=False)
@@ -55,7 +72,33 @@ def run(args) -> int:
     try:
         summary = make_camera_dataset(args.out, args.images, seed=args.seed, backgrounds_dir=args.backgrounds,
                                       views_per_scene=args.views_per_scene, split_fractions=_fractions(args.split),
-                                      progress=progress)
+                                      workers=args.workers, progress=progress)
+    finally:
+        bar.close()
+    print(summary.describe())
+    return 0
+
+
+def _make_sequences(args) -> int:
+    from tqdm import tqdm
+
+    from sim.datasets.sequences import DEFAULT_SHARD_SIZE, make_sequence_dataset
+
+    if args.scenes is None:
+        raise ConfigError("--kind sequences needs --scenes N")
+    if args.images is not None:
+        raise ConfigError("--images is for --kind camera; --kind sequences takes --scenes N (and --frames)")
+    config = load_config(args)
+    bar = tqdm(desc="dataset", unit="frame", disable=args.no_progress, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    try:
+        summary = make_sequence_dataset(args.out, config, args.scenes, seed=args.seed,
+                                        shard_size=args.shard_size or DEFAULT_SHARD_SIZE, workers=args.workers,
+                                        ray_address=args.ray, progress=progress)
     finally:
         bar.close()
     print(summary.describe())

@@ -13,10 +13,17 @@ CAMERA_MODELS = ("ideal", "d435", "zed2", "phone")
 
 def add_scene_options(p) -> None:
     """Scene and sensor options shared by ``generate`` and ``ablate``."""
+    add_scene_selection(p)
+    p.add_argument("--seed", type=int, help="random seed (overrides the scene's 'seed')")
+    p.add_argument("--overwrite", action="store_true", help="replace the output folder if it exists")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_scene_selection(p) -> None:
+    """The scene and its sensors (also ``dataset make --kind sequences``, which draws its own seeds)."""
     p.add_argument("--scene", default="small", metavar="NAME|FILE.toml",
                    help="a preset name (small, cluttered, approach) or a scene TOML file (default: small)")
     p.add_argument("--frames", type=int, help="number of frames (overrides the scene's 'frames')")
-    p.add_argument("--seed", type=int, help="random seed (overrides the scene's 'seed')")
     p.add_argument("--depth-sensor", choices=DEPTH_SENSORS,
                    help="depth sensor model (overrides [sensors] depth; default: ideal)")
     p.add_argument("--imu", choices=IMU_PRESETS, help="IMU preset (overrides [sensors] imu; default: none)")
@@ -26,8 +33,6 @@ def add_scene_options(p) -> None:
     p.add_argument("--camera", choices=CAMERA_MODELS,
                    help="colour camera sensor model (overrides [sensors.camera] model, keeping its parameter "
                         "overrides; 'ideal' drops them: the rendered image as it is; default: ideal)")
-    p.add_argument("--overwrite", action="store_true", help="replace the output folder if it exists")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def register(sub) -> None:
@@ -45,7 +50,7 @@ def load_config(args):
     changes = {}
     if args.frames is not None:
         changes["frames"] = args.frames
-    if args.seed is not None:
+    if getattr(args, "seed", None) is not None:
         changes["seed"] = args.seed
     sensor_changes = {}
     if args.depth_sensor is not None:

@@ -1,0 +1,161 @@
+"""Sharded data sets (issue 16): the same bytes from one process and from a pool, a resumed run
+after SIGKILL of the parent or of a worker ends with exactly the uninterrupted data set, and
+shards whose files changed are made again."""
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mvrope.cli import main as mvrope_main
+from mvrope.errors import ConfigError, InputFileError
+from sim.config import load_scene_config
+from sim.datasets.sequences import make_sequence_dataset, scene_seed
+from sim.datasets.shards import RECORD_DIR, plan_shards, shard_problem
+
+SCENE = """
+frames = 3
+[objects]
+count = [1, 2]
+[camera]
+width = 96
+height = 72
+hfov_deg = 60.0
+"""
+"""Three 96 x 72 frames of one or two objects: about a second a scene."""
+
+
+@pytest.fixture
+def scene(tmp_path):
+    path = tmp_path / "scene.toml"
+    path.write_text(SCENE)
+    return path
+
+
+def tree(root: Path) -> dict[str, str]:
+    """Every file under ``root``, hidden ones too (a stale temporary file must not survive), with its SHA-256."""
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def make_args(scene, out, scenes, workers):
+    return ["dataset", "make", "--kind", "sequences", "--out", str(out), "--scenes", str(scenes), "--scene",
+            str(scene), "--shard-size", "1", "--workers", str(workers), "--seed", "7", "--no-progress"]
+
+
+def test_shards_and_seeds_are_a_function_of_the_arguments():
+    assert [s.items for s in plan_shards(7, 3)] == [(0, 1, 2), (3, 4, 5), (6,)]
+    assert scene_seed(7, 0) == scene_seed(7, 0) != scene_seed(7, 1) != scene_seed(8, 1)
+    assert 0 <= scene_seed(7, 3) < 2 ** 31
+
+
+def test_one_process_and_a_pool_make_the_same_bytes_and_a_rerun_keeps_them(tmp_path, scene):
+    assert mvrope_main(make_args(scene, tmp_path / "one", 3, 1)) == 0
+    assert mvrope_main(make_args(scene, tmp_path / "two", 3, 2)) == 0
+    one = tree(tmp_path / "one")
+    assert one == tree(tmp_path / "two")
+    assert sorted(p for p in one if p.startswith("sequences/") and p.endswith("sequence.json")) == [
+        f"sequences/{i:05d}/sequence.json" for i in range(3)]
+    manifest = json.loads((tmp_path / "one" / "manifest.json").read_text())
+    assert [s["scenes"][0]["seed"] for s in manifest["shards"]] == [scene_seed(7, i) for i in range(3)]
+    for i in range(3):  # each sequence is the scene at its own seed
+        assert json.loads((tmp_path / "one" / f"sequences/{i:05d}/sequence.json").read_text())["seed"] == scene_seed(7, i)
+    mtimes = {p: (tmp_path / "one" / p).stat().st_mtime_ns for p in one}
+    assert mvrope_main(make_args(scene, tmp_path / "one", 3, 1)) == 0  # complete: nothing is made again
+    assert {p: (tmp_path / "one" / p).stat().st_mtime_ns for p in one} == mtimes
+
+
+def test_a_changed_or_missing_file_makes_its_shard_again(tmp_path, scene):
+    out = tmp_path / "ds"
+    assert mvrope_main(make_args(scene, out, 3, 1)) == 0
+    reference = tree(out)
+    (out / "sequences/00001/0001_color.png").write_bytes(b"not a png")
+    (out / "sequences/00002/0000_mask.png").unlink()
+    shards = plan_shards(3, 1)
+    assert shard_problem(out, shards[0]) is None
+    assert shard_problem(out, shards[1]) == "changed sequences/00001/0001_color.png"
+    assert shard_problem(out, shards[2]) == "missing sequences/00002/0000_mask.png"
+    assert mvrope_main(make_args(scene, out, 3, 1)) == 0
+    assert tree(out) == reference
+
+
+def test_other_arguments_on_an_existing_data_set_are_a_one_line_error(tmp_path, scene, capsys):
+    out = tmp_path / "ds"
+    assert mvrope_main(make_args(scene, out, 2, 1)) == 0
+    assert mvrope_main(make_args(scene, out, 3, 1)) == 2
+    err = capsys.readouterr().err.strip()
+    assert "manifest.json: the folder holds a data set made with other arguments" in err and "\n" not in err
+    with pytest.raises(ConfigError, match="--scenes must be a positive number"):
+        make_sequence_dataset(tmp_path / "x", load_scene_config(scene), 0)
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "notes.txt").write_text("mine")
+    with pytest.raises(InputFileError, match="not empty and has no manifest.json"):
+        make_sequence_dataset(tmp_path / "full", load_scene_config(scene), 1)
+
+
+def _start(scene, out, scenes):
+    """The command in its own process group, so that SIGKILL of the group takes the parent and its
+    workers at once (a machine that goes down)."""
+    return subprocess.Popen([sys.executable, "-m", "mvrope.cli", *make_args(scene, out, scenes, 2)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
+
+
+def _wait_for_records(out: Path, n: int, proc, timeout_s: float = 120.0) -> None:
+    t0 = time.monotonic()
+    while len(list((out / RECORD_DIR).glob("*.json"))) < n:
+        assert proc.poll() is None, f"the run ended before it could be interrupted: {proc.communicate()}"
+        assert time.monotonic() - t0 < timeout_s
+        time.sleep(0.05)
+
+
+def _workers(parent_pid: int) -> list[int]:
+    """The pool's worker processes (spawned children running spawn_main; not the resource tracker)."""
+    children = Path(f"/proc/{parent_pid}/task/{parent_pid}/children").read_text().split()
+    return [int(c) for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+
+
+N_SCENES = 8
+
+
+@pytest.fixture
+def reference(tmp_path, scene):
+    out = tmp_path / "reference"
+    assert mvrope_main(make_args(scene, out, N_SCENES, 1)) == 0
+    return tree(out)
+
+
+def test_sigkill_of_the_parent_and_its_workers_then_a_resumed_run_gives_the_uninterrupted_data_set(
+        tmp_path, scene, reference):
+    out = tmp_path / "killed"
+    proc = _start(scene, out, N_SCENES)
+    _wait_for_records(out, 2, proc)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list((out / RECORD_DIR).glob("*.json")))
+    assert 2 <= done < N_SCENES  # interrupted with work left
+    assert tree(out) != reference
+    assert mvrope_main(make_args(scene, out, N_SCENES, 2)) == 0
+    assert tree(out) == reference
+
+
+def test_sigkill_of_a_worker_is_a_one_line_error_and_a_resumed_run_gives_the_uninterrupted_data_set(
+        tmp_path, scene, reference):
+    out = tmp_path / "worker-killed"
+    proc = _start(scene, out, N_SCENES)
+    _wait_for_records(out, 1, proc)
+    workers = _workers(proc.pid)
+    assert workers
+    os.kill(workers[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2
+    line = err.strip().splitlines()[-1]
+    assert "a worker process died" in line and "run the same command again to resume" in line
+    assert len(list((out / RECORD_DIR).glob("*.json"))) < N_SCENES
+    assert mvrope_main(make_args(scene, out, N_SCENES, 2)) == 0
+    assert tree(out) == reference
