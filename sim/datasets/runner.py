@@ -116,17 +116,31 @@ def run_shards(tasks: list, workers: int = 1, ray_address: str | None = None,
     return sorted(outcomes, key=lambda o: o.shard)
 
 
-def _run_on_ray(tasks: list, address: str):
-    """Yield each task's outcome as its Ray task finishes."""
+def check_ray(address: str) -> None:
+    """A one-line ConfigError unless Ray is installed and ``address`` is auto, local or a head node
+    that answers: checked before anything is written."""
     try:
-        import ray
+        import ray  # noqa: F401
     except ImportError:
         raise ConfigError("--ray: Ray is not installed (it is an optional extra: pip install '.[ray]')") from None
+    if address not in ("auto", "local"):
+        _check_reachable(address)
+
+
+def _run_on_ray(tasks: list, address: str):
+    """Yield each task's outcome as its Ray task finishes."""
+    check_ray(address)
+    import ray
+
     started_here = not ray.is_initialized()
     if started_here:
         local = address in ("auto", "local")
-        ray.init(address=None if local else address, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"LP_NUM_THREADS": "1"}}, logging_level=logging.WARNING)
+        try:
+            ray.init(address=None if local else address, include_dashboard=False, log_to_driver=False,
+                     runtime_env={"env_vars": {"LP_NUM_THREADS": "1"}}, logging_level=logging.WARNING)
+        except Exception as exc:  # Ray raises ConnectionError, ValueError, RuntimeError ... for a bad address
+            reason = " ".join(str(exc).split())[:200]
+            raise ConfigError(f"--ray {address}: cannot start or reach a Ray cluster: {reason}") from None
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(_run_on_ray_worker)
         pending = [remote.remote(task) for task in tasks]
@@ -136,6 +150,20 @@ def _run_on_ray(tasks: list, address: str):
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A one-line ConfigError unless the head node's port at ``address`` ([ray://]host:port) answers
+    (Ray itself retries an unreachable address for minutes)."""
+    import socket
+
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--ray {address}: expected auto or HOST:PORT of a running cluster (ray start --head prints it)")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConfigError(f"--ray {address}: no Ray cluster answers there ({exc.strerror or exc})") from None
 
 
 def _run_on_ray_worker(task: ShardTask) -> ShardOutcome:

@@ -28,7 +28,7 @@ import numpy as np
 import mvrope
 from mvrope.errors import ConfigError, InputFileError
 from mvrope.io.atomic import write_text_atomic
-from sim.datasets.runner import ShardOutcome, run_shards
+from sim.datasets.runner import ShardOutcome, check_ray, run_shards
 from sim.datasets.shards import Shard, clear_shard, plan_shards, shard_problem, write_record
 
 log = logging.getLogger(__name__)
@@ -148,6 +148,8 @@ def make_sequence_dataset(out_dir: str | Path, config, n_scenes: int, seed: int 
         raise ConfigError(f"--seed must be >= 0, got {seed}")
     if shard_size < 1:
         raise ConfigError(f"--shard-size must be >= 1, got {shard_size}")
+    if ray_address is not None:
+        check_ray(ray_address)
     out_dir = Path(out_dir)
     wanted = manifest(config, n_scenes, seed, shard_size)
     prepare_manifest(out_dir, wanted)

@@ -159,3 +159,19 @@ def test_sigkill_of_a_worker_is_a_one_line_error_and_a_resumed_run_gives_the_uni
     assert len(list((out / RECORD_DIR).glob("*.json"))) < N_SCENES
     assert mvrope_main(make_args(scene, out, N_SCENES, 2)) == 0
     assert tree(out) == reference
+
+
+def test_a_local_ray_instance_makes_the_same_bytes_as_the_process_pool(tmp_path, scene):
+    pytest.importorskip("ray", reason="Ray is the optional extra '.[ray]' (scripts/setup.sh --test installs it)")
+    assert mvrope_main(make_args(scene, tmp_path / "pool", 3, 2)) == 0
+    assert mvrope_main([*make_args(scene, tmp_path / "ray", 3, 1), "--ray", "auto"]) == 0
+    assert tree(tmp_path / "ray") == tree(tmp_path / "pool")
+
+
+def test_a_ray_address_nothing_answers_at_is_a_one_line_error_before_anything_is_written(tmp_path, scene, capsys):
+    pytest.importorskip("ray", reason="Ray is the optional extra '.[ray]' (scripts/setup.sh --test installs it)")
+    out = tmp_path / "ray"
+    assert mvrope_main([*make_args(scene, out, 1, 1), "--ray", "127.0.0.1:1"]) == 2  # port 1: nothing listens
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("--ray 127.0.0.1:1: no Ray cluster answers there (Connection refused)") and "\n" not in err
+    assert not out.exists()
