@@ -7,8 +7,14 @@ randomised: ``scenes.domain_randomization`` and ``sim.view_sampling``.
 - Splits by object: each split draws its models from its own pool (``scenes.asset_pool``, a pool
   key per split), so val and test objects are shapes never seen in training; each split's scenes
   have their own seeds too.
-- Resumable: scene folders appear atomically; a run finds the complete ones and makes the rest,
-  after checking that the manifest (written first) matches its arguments.
+- Sharded and resumable (:mod:`sim.datasets.shards`): the scene folders, train then val then test,
+  are cut into shards of ``shard_size``; a worker makes a shard's folders (each appears atomically)
+  and then writes its record with the SHA-256 of every file. A run checks that the manifest
+  (written first) matches its arguments, keeps the intact shards and makes the others again.
+  A data set made before shards existed (its manifest has no shard_size) is resumed by adopting
+  its complete scene folders as they are. ``obj_models`` is shared by the shards: each model file
+  is a function of its name and is written atomically, once.
+- Workers: a process pool or Ray (:mod:`sim.datasets.runner`).
 - Reproducible: every file is a function of the arguments alone (same seed, same bytes), whatever
   the number of worker processes.
 """
@@ -18,11 +24,10 @@ from __future__ import annotations
 import json
 import logging
 import math
-import multiprocessing
 import os
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -31,6 +36,8 @@ from mvrope.errors import ConfigError, InputFileError
 from mvrope.io.atomic import write_text_atomic
 from mvrope.io.sequence_folder import DEPTH_SCALE
 from mvrope.types import CATEGORY_IDS
+from sim.datasets.runner import ShardOutcome, check_ray, run_shards
+from sim.datasets.shards import Shard, clear_shard, plan_shards, read_record, shard_problem, write_record
 from training.camera_layout import MAX_VIEWS_PER_SCENE, NOCS_SYNSETS, SCHEMA, SPLITS, scene_complete, scene_dir
 from training.camera_scene import SETTLE, SceneJob, SceneTimings, WorkerState, make_scene_folder
 
@@ -38,6 +45,8 @@ log = logging.getLogger(__name__)
 
 ProgressCallback = Callable[[int, int], None]
 DEFAULT_SPLIT_FRACTIONS = (0.9, 0.05, 0.05)
+DEFAULT_SHARD_SIZE = 10
+"""Scene folders per shard (100 images at 10 views)."""
 DEFAULT_MODELS_PER_CATEGORY = (200, 20, 20)
 """Pool models per category of train, val and test (the NOCS CAMERA release: 1085 training and
 184 validation ShapeNet models over the six categories, ~180 and ~30 per category)."""
@@ -94,10 +103,11 @@ def _check_arguments(n_images, views_per_scene, split_fractions, models_per_cate
 
 
 def _manifest(seed, n_scenes_by_split, views, width, height, fractions, models, randomization, view_randomization,
-              backgrounds) -> dict:
+              backgrounds, shard_size) -> dict:
     from training.backgrounds import describe_backgrounds
 
     return {
+        "shard_size": shard_size,
         "schema": SCHEMA,
         "kind": "camera",
         "generator": {"name": "mvrope-sim", "version": mvrope.__version__},
@@ -114,16 +124,22 @@ def _manifest(seed, n_scenes_by_split, views, width, height, fractions, models, 
     }
 
 
-def _prepare_output(out_dir: Path, manifest: dict) -> None:
-    """Write the manifest, or check that the one there is the same; remove stale partial folders."""
+def _prepare_output(out_dir: Path, manifest: dict) -> bool:
+    """Write the manifest, or check that the one there is the same; remove stale partial folders.
+    True when the data set there was made before shards (its manifest has no shard_size)."""
     path = out_dir / "manifest.json"
     text = json.dumps(manifest, indent=2) + "\n"
+    legacy = False
     if path.is_file():
         try:
             existing = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise InputFileError(path, f"not valid JSON: {exc}") from None
-        if existing != json.loads(text):
+        wanted = json.loads(text)
+        legacy = isinstance(existing, dict) and "shard_size" not in existing
+        if legacy:
+            wanted.pop("shard_size")
+        if existing != wanted:
             raise InputFileError(path, "the folder holds a data set made with other arguments; "
                                        "use a new --out or the same arguments to resume")
     elif out_dir.is_dir() and any(out_dir.iterdir()):
@@ -135,22 +151,47 @@ def _prepare_output(out_dir: Path, manifest: dict) -> None:
         if folder.is_dir():
             for stale in folder.glob(".*.partial"):  # left by an interrupted run
                 shutil.rmtree(stale, ignore_errors=True)
+    return legacy
 
 
-_WORKER_STATE: WorkerState | None = None
+def _folder(job: SceneJob) -> str:
+    return f"{job.split}/{job.index:05d}"
 
 
-def _init_worker(threads: int | None) -> None:
-    global _WORKER_STATE
-    if threads is not None:
-        os.environ["LP_NUM_THREADS"] = str(threads)  # llvmpipe's rasteriser threads, read at context creation
-    # a scene that has not come to rest is counted in SceneTimings.unsettled, not warned about
-    logging.getLogger("sim.physics").setLevel(logging.ERROR)
-    _WORKER_STATE = WorkerState()
+@dataclass(frozen=True)
+class CameraShardTask:
+    """Make the scene folders of one shard and its record (picklable, for worker processes)."""
+
+    root: str
+    shard: Shard
+    jobs: tuple[SceneJob, ...]
+
+    @property
+    def shard_index(self) -> int:
+        return self.shard.index
+
+    @property
+    def units(self) -> int:
+        return sum(job.views for job in self.jobs)
+
+    def run(self, state: dict) -> ShardOutcome:
+        worker = state.setdefault("camera", WorkerState())
+        folders = [_folder(job) for job in self.jobs]
+        clear_shard(Path(self.root), self.shard, folders)
+        timings = SceneTimings()
+        for job in self.jobs:
+            timings.add(make_scene_folder(job, worker))
+        write_record(Path(self.root), self.shard, folders)
+        return ShardOutcome(self.shard.index, self.units, {}, asdict(timings))
 
 
-def _run_job(job: SceneJob) -> SceneTimings:
-    return make_scene_folder(job, _WORKER_STATE)
+def _adopt_legacy_shard(root: Path, shard: Shard, jobs: list[SceneJob]) -> bool:
+    """A shard of a data set made before shards: its record from the complete folders that are there."""
+    if read_record(root, shard) is None and all(scene_complete(scene_dir(root, j.split, j.index), j.views)
+                                                for j in jobs):
+        write_record(root, shard, [_folder(j) for j in jobs])
+        return True
+    return False
 
 
 def make_camera_dataset(out_dir: str | Path, n_images: int, seed: int = 0, backgrounds_dir: str | Path | None = None,
@@ -158,14 +199,18 @@ def make_camera_dataset(out_dir: str | Path, n_images: int, seed: int = 0, backg
                         split_fractions: tuple[float, float, float] = DEFAULT_SPLIT_FRACTIONS,
                         models_per_category: tuple[int, int, int] = DEFAULT_MODELS_PER_CATEGORY,
                         width: int = 640, height: int = 480, randomization=None, view_randomization=None,
-                        workers: int | None = None, progress: ProgressCallback | None = None) -> CameraDatasetSummary:
+                        workers: int | None = None, ray_address: str | None = None,
+                        shard_size: int = DEFAULT_SHARD_SIZE,
+                        progress: ProgressCallback | None = None) -> CameraDatasetSummary:
     """Make (or resume) the CAMERA-style data set of ``n_images`` images (rounded up to whole scenes
     of ``views_per_scene`` views) at ``out_dir``; see the module docstring.
 
     randomization : scenes.domain_randomization.DomainRandomization (default: its defaults)
     view_randomization : sim.view_sampling.ViewRandomization (default: its defaults)
-    workers : processes making scene folders (default: the CPU count, at most 2; 1 = this process)
-    progress : called with (images done, images in total) after each scene folder
+    workers : processes making shards (default: the CPU count, at most 2; 1 = this process)
+    ray_address : make the shards on Ray instead ("auto": a local instance)
+    shard_size : scene folders per shard
+    progress : called with (images done, images in total) after each shard
     """
     from scenes.domain_randomization import DomainRandomization
     from sim.view_sampling import ViewRandomization
@@ -174,53 +219,47 @@ def make_camera_dataset(out_dir: str | Path, n_images: int, seed: int = 0, backg
     _check_arguments(n_images, views_per_scene, tuple(split_fractions), tuple(models_per_category), width, height)
     if seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
+    if shard_size < 1:
+        raise ConfigError(f"--shard-size must be >= 1, got {shard_size}")
+    if ray_address is not None:
+        check_ray(ray_address)
     randomization = randomization or DomainRandomization()
     view_randomization = view_randomization or ViewRandomization()
     backgrounds = list_background_images(backgrounds_dir) if backgrounds_dir is not None else None
     out_dir = Path(out_dir)
     n_scenes = split_scene_counts(math.ceil(n_images / views_per_scene), tuple(split_fractions))
     manifest = _manifest(seed, n_scenes, views_per_scene, width, height, tuple(split_fractions),
-                         tuple(models_per_category), randomization, view_randomization, backgrounds)
-    _prepare_output(out_dir, manifest)
+                         tuple(models_per_category), randomization, view_randomization, backgrounds, shard_size)
+    legacy = _prepare_output(out_dir, manifest)
 
-    jobs, skipped = [], 0
+    jobs = []
     for i, split in enumerate(SPLITS):
         for index in range(n_scenes[split]):
-            if scene_complete(scene_dir(out_dir, split, index), views_per_scene):
-                skipped += 1
-                continue
             jobs.append(SceneJob(root=str(out_dir), split=split, index=index, seed_entropy=seed,
                                  spawn_key=(_SCENE_STREAM, _SPLIT_KEYS[split], index), views=views_per_scene,
                                  width=width, height=height, randomization=randomization,
                                  view_randomization=view_randomization, pool_seed=seed,
                                  pool_key=_SPLIT_KEYS[split], models_per_category=models_per_category[i],
                                  backgrounds=None if backgrounds is None else tuple(str(p) for p in backgrounds)))
-    total_images = sum(n_scenes.values()) * views_per_scene
-    done = skipped * views_per_scene
-    if progress is not None:
-        progress(done, total_images)
-    timings = SceneTimings()
+    tasks, skipped = [], 0
+    for shard in plan_shards(len(jobs), shard_size):
+        shard_jobs = [jobs[i] for i in shard.items]
+        if legacy and _adopt_legacy_shard(out_dir, shard, shard_jobs):
+            log.info("shard %d: complete scene folders of a data set made before shards, adopted", shard.index)
+        problem = shard_problem(out_dir, shard)
+        if problem is None:
+            skipped += len(shard_jobs)
+            continue
+        if problem != "no record":
+            log.warning("shard %d is made again: %s", shard.index, problem)
+        tasks.append(CameraShardTask(str(out_dir), shard, tuple(shard_jobs)))
+    total_images = len(jobs) * views_per_scene
     workers = min(2, os.cpu_count() or 1) if workers is None else workers
     start = time.perf_counter()
-    if workers <= 1 or len(jobs) <= 1:
-        state = WorkerState()
-        try:
-            for job in jobs:
-                timings.add(make_scene_folder(job, state))
-                done += job.views
-                if progress is not None:
-                    progress(done, total_images)
-        finally:
-            state.close()
-    else:
-        # spawned, not forked: each worker opens its own EGL context from a clean process
-        threads = max(1, (os.cpu_count() or 1) // workers)
-        with multiprocessing.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(threads,)) as pool:
-            for t in pool.imap_unordered(_run_job, jobs):
-                timings.add(t)
-                done += t.images
-                if progress is not None:
-                    progress(done, total_images)
+    outcomes = run_shards(tasks, workers, ray_address, progress, skipped * views_per_scene, total_images)
+    timings = SceneTimings()
+    for outcome in outcomes:
+        timings.add(SceneTimings(**outcome.timings))
     total_s = time.perf_counter() - start
     return CameraDatasetSummary(out_dir=out_dir, scenes=n_scenes, images_made=timings.images,
                                 scenes_skipped=skipped, total_s=total_s, timings=timings)

@@ -35,7 +35,7 @@ def register(sub) -> None:
                       help="make the shards on a Ray cluster at ADDRESS, or on a local one (auto); "
                            "needs the optional extra: pip install '.[ray]'")
     make.add_argument("--shard-size", type=int, metavar="K",
-                      help="sequences: scenes per shard (default: 4)")
+                      help="scenes per shard (default: 4 sequences, or 10 camera scene folders)")
     make.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     make.add_argument("--backgrounds", metavar="DIR",
                       help="folder of jpg/png images shown where no surface is hit (default: procedural)")
@@ -59,7 +59,7 @@ def run(args) -> int:
         return _make_sequences(args)
     if args.images is None:
         raise ConfigError("--kind camera needs --images N")
-    from training.camera_dataset import make_camera_dataset
+    from training.camera_dataset import DEFAULT_SHARD_SIZE, make_camera_dataset
 
     # the summary counts scenes that did not come to rest; one warning per scene would bury the bar
     logging.getLogger("sim.physics").setLevel(logging.ERROR)
@@ -72,7 +72,8 @@ def run(args) -> int:
     try:
         summary = make_camera_dataset(args.out, args.images, seed=args.seed, backgrounds_dir=args.backgrounds,
                                       views_per_scene=args.views_per_scene, split_fractions=_fractions(args.split),
-                                      workers=args.workers, progress=progress)
+                                      workers=args.workers, ray_address=args.ray,
+                                      shard_size=args.shard_size or DEFAULT_SHARD_SIZE, progress=progress)
     finally:
         bar.close()
     print(summary.describe())

@@ -18,8 +18,8 @@ from scenes.domain_randomization import DomainRandomization
 from training.camera_dataset import make_camera_dataset, split_scene_counts
 from training.camera_layout import NOCS_SYNSETS, SPLITS, VIEW_FILES
 
-SMALL = dict(width=160, height=120, split_fractions=(0.34, 0.33, 0.33), workers=1)
-"""Small frames (H != W, the principal point jittered off centre) and one scene per split."""
+SMALL = dict(width=160, height=120, split_fractions=(0.34, 0.33, 0.33), workers=1, shard_size=1)
+"""Small frames (H != W, the principal point jittered off centre), one scene per split, one scene a shard."""
 COORD_STEP = 1.0 / 255.0
 """One 8-bit step of the coord map: the dithered rounding errs by up to one step."""
 DEPTH_ROUNDING_M = 0.5e-3
@@ -154,7 +154,7 @@ def test_resume_remakes_a_deleted_scene_byte_for_byte(dataset, tmp_path):
 
 def test_same_seed_same_bytes_in_one_or_two_processes(tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
-    args = dict(width=96, height=64, split_fractions=(1.0, 0.0, 0.0), views_per_scene=2)
+    args = dict(width=96, height=64, split_fractions=(1.0, 0.0, 0.0), views_per_scene=2, shard_size=1)
     make_camera_dataset(one, 4, seed=11, workers=1, **args)
     make_camera_dataset(two, 4, seed=11, workers=2, **args)
     assert _files(one) == _files(two)
@@ -232,3 +232,20 @@ def test_cli_makes_full_size_images(tmp_path, capsys):
     assert "2 images" in capsys.readouterr().out
     color = cv2.imread(str(out / "train/00000/0000_color.png"))
     assert color.shape == (480, 640, 3)
+
+
+def test_a_data_set_made_before_shards_is_resumed_by_adopting_its_complete_scene_folders(dataset, tmp_path):
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(dataset, old)
+    shutil.rmtree(old / "shards")  # as the data sets made before shards were: no records,
+    manifest = json.loads((old / "manifest.json").read_text())
+    del manifest["shard_size"]  # and no shard_size in the manifest
+    (old / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    shutil.rmtree(old / "test" / "00000")  # one scene still to make
+    summary = make_camera_dataset(old, 30, seed=3, **SMALL)
+    assert summary.images_made == 10 and summary.scenes_skipped == 2
+    files = _files(old)
+    assert {k: v for k, v in files.items() if k != "manifest.json"} == \
+        {k: v for k, v in _files(dataset).items() if k != "manifest.json"}
