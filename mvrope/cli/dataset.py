@@ -34,6 +34,9 @@ def register(sub) -> None:
     make.add_argument("--ray", metavar="ADDRESS|auto",
                       help="make the shards on a Ray cluster at ADDRESS, or on a local one (auto); "
                            "needs the optional extra: pip install '.[ray]'")
+    make.add_argument("--format", default="nocs", choices=("nocs", "coco"),
+                      help="sequences: annotations besides the folders: nocs (none), coco (coco/instances.json, "
+                           "RLE masks) (default: nocs)")
     make.add_argument("--shard-size", type=int, metavar="K",
                       help="scenes per shard (default: 4 sequences, or 10 camera scene folders)")
     make.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
@@ -59,6 +62,8 @@ def run(args) -> int:
         return _make_sequences(args)
     if args.images is None:
         raise ConfigError("--kind camera needs --images N")
+    if args.format != "nocs":
+        raise ConfigError(f"--format {args.format}: --kind camera writes the NOCS CAMERA layout only, so far")
     from training.camera_dataset import DEFAULT_SHARD_SIZE, make_camera_dataset
 
     # the summary counts scenes that did not come to rest; one warning per scene would bury the bar
@@ -99,7 +104,7 @@ def _make_sequences(args) -> int:
     try:
         summary = make_sequence_dataset(args.out, config, args.scenes, seed=args.seed,
                                         shard_size=args.shard_size or DEFAULT_SHARD_SIZE, workers=args.workers,
-                                        ray_address=args.ray, progress=progress)
+                                        ray_address=args.ray, fmt=args.format, progress=progress)
     finally:
         bar.close()
     print(summary.describe())

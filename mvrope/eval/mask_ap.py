@@ -13,15 +13,8 @@ import io
 
 import numpy as np
 
+from mvrope.io.coco_masks import encode_rle, mask_bbox
 from mvrope.types import CATEGORIES
-
-
-def _rle(mask: np.ndarray) -> dict:
-    from pycocotools import mask as mask_utils
-
-    rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
-    rle["counts"] = rle["counts"].decode("ascii")
-    return rle
 
 
 class MaskAP:
@@ -41,13 +34,13 @@ class MaskAP:
         h, w = shapes.pop() if shapes else (1, 1)
         self._images.append({"id": image_id, "height": int(h), "width": int(w)})
         for mask, class_id in zip(gt_masks, gt_classes):
-            rle = _rle(mask)
+            rle = encode_rle(mask)
             self._gt.append({"id": len(self._gt) + 1, "image_id": image_id, "category_id": int(class_id),
                              "segmentation": rle, "area": float(mask.sum()), "iscrowd": 0,
-                             "bbox": _bbox(mask)})
+                             "bbox": mask_bbox(mask)})
         for mask, class_id, score in zip(pred_masks, pred_classes, pred_scores):
-            self._dt.append({"image_id": image_id, "category_id": int(class_id), "segmentation": _rle(mask),
-                             "score": float(score), "area": float(mask.sum()), "bbox": _bbox(mask)})
+            self._dt.append({"image_id": image_id, "category_id": int(class_id), "segmentation": encode_rle(mask),
+                             "score": float(score), "area": float(mask.sum()), "bbox": mask_bbox(mask)})
 
     def summary(self) -> dict:
         """{"ap50", "ap" (0.5:0.95), "per_class": {name: ap50}, "n_gt", "n_pred"} (percent)."""
@@ -84,10 +77,3 @@ class MaskAP:
             if any(g["category_id"] == class_id for g in self._gt):
                 per_class[CATEGORIES[class_id - 1]] = 100 * float(p[p > -1].mean()) if (p > -1).any() else 0.0
         return out
-
-
-def _bbox(mask: np.ndarray) -> list[float]:
-    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-    if rows.size == 0:
-        return [0.0, 0.0, 0.0, 0.0]
-    return [float(cols[0]), float(rows[0]), float(cols[-1] - cols[0] + 1), float(rows[-1] - rows[0] + 1)]

@@ -28,6 +28,7 @@ import numpy as np
 import mvrope
 from mvrope.errors import ConfigError, InputFileError
 from mvrope.io.atomic import write_text_atomic
+from sim.datasets.coco import FORMATS, fragment_path, merge_fragments, sequence_fragment, write_fragment
 from sim.datasets.runner import ShardOutcome, check_ray, run_shards
 from sim.datasets.shards import Shard, clear_shard, plan_shards, shard_problem, write_record
 
@@ -56,6 +57,7 @@ class SequenceShardTask:
     shard: Shard
     config: object  # sim.config.SceneConfig; each scene's seed replaces its own
     seeds: tuple[int, ...]
+    format: str = "nocs"
 
     @property
     def shard_index(self) -> int:
@@ -70,7 +72,7 @@ class SequenceShardTask:
 
         root = Path(self.root)
         folders = [sequence_folder(i) for i in self.shard.items]
-        clear_shard(root, self.shard, folders)
+        clear_shard(root, self.shard, [*folders, fragment_path(self.shard.index)])
         skipped, seconds = {}, 0.0
         for index, seed in zip(self.shard.items, self.seeds):
             t0 = time.perf_counter()
@@ -80,7 +82,11 @@ class SequenceShardTask:
                 skipped[index] = str(exc)
             seconds += time.perf_counter() - t0
         made = [f for i, f in zip(self.shard.items, folders) if i not in skipped]
-        write_record(root, self.shard, made, {"skipped": {str(i): why for i, why in skipped.items()}})
+        recorded = list(made)
+        if self.format == "coco":
+            parts = [sequence_fragment(root, f, i) for i, f in zip(self.shard.items, folders) if i not in skipped]
+            recorded.append(write_fragment(root, self.shard.index, parts))
+        write_record(root, self.shard, recorded, {"skipped": {str(i): why for i, why in skipped.items()}})
         return ShardOutcome(self.shard.index, self.units, skipped, {"generate": seconds})
 
 
@@ -106,12 +112,12 @@ class SequenceDatasetSummary:
                 f"ones kept; {self.frames_made} frames at {self.frames_per_second:.1f} frames/s{skipped}")
 
 
-def manifest(config, n_scenes: int, seed: int, shard_size: int) -> dict:
+def manifest(config, n_scenes: int, seed: int, shard_size: int, fmt: str = "nocs") -> dict:
     """The data set's manifest: arguments, the scene configuration, every scene's seed by shard."""
     scene = config.to_dict()
     scene.pop("seed", None)
     return {"schema": SCHEMA, "kind": "sequences", "generator": {"name": "mvrope-sim", "version": mvrope.__version__},
-            "seed": seed, "scenes": n_scenes, "shard_size": shard_size, "scene": scene,
+            "seed": seed, "scenes": n_scenes, "shard_size": shard_size, "format": fmt, "scene": scene,
             "shards": [{"shard": s.index, "scenes": [{"index": i, "seed": scene_seed(seed, i)} for i in s.items]}
                        for s in plan_shards(n_scenes, shard_size)]}
 
@@ -136,9 +142,10 @@ def prepare_manifest(out_dir: Path, wanted: dict) -> None:
 
 def make_sequence_dataset(out_dir: str | Path, config, n_scenes: int, seed: int = 0,
                           shard_size: int = DEFAULT_SHARD_SIZE, workers: int | None = None,
-                          ray_address: str | None = None, progress=None) -> SequenceDatasetSummary:
+                          ray_address: str | None = None, fmt: str = "nocs", progress=None) -> SequenceDatasetSummary:
     """Make (or resume) ``n_scenes`` sequences of ``config`` (a SceneConfig) at ``out_dir``.
 
+    fmt : "nocs" (the sequence folders) or "coco" (also ``coco/instances.json``, :mod:`sim.datasets.coco`);
     workers : processes (default: the CPU count, at most 2; 1 = this process); ray_address : run
     the shards on Ray instead ("auto" for a local instance); progress(frames done, frames in all).
     """
@@ -148,10 +155,12 @@ def make_sequence_dataset(out_dir: str | Path, config, n_scenes: int, seed: int 
         raise ConfigError(f"--seed must be >= 0, got {seed}")
     if shard_size < 1:
         raise ConfigError(f"--shard-size must be >= 1, got {shard_size}")
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
     if ray_address is not None:
         check_ray(ray_address)
     out_dir = Path(out_dir)
-    wanted = manifest(config, n_scenes, seed, shard_size)
+    wanted = manifest(config, n_scenes, seed, shard_size, fmt)
     prepare_manifest(out_dir, wanted)
     tasks, kept, done = [], 0, 0
     for shard in plan_shards(n_scenes, shard_size):
@@ -162,11 +171,15 @@ def make_sequence_dataset(out_dir: str | Path, config, n_scenes: int, seed: int 
             continue
         if problem != "no record":
             log.warning("shard %d is made again: %s", shard.index, problem)
-        tasks.append(SequenceShardTask(str(out_dir), shard, config, tuple(scene_seed(seed, i) for i in shard.items)))
+        tasks.append(SequenceShardTask(str(out_dir), shard, config, tuple(scene_seed(seed, i) for i in shard.items),
+                                       fmt))
     workers = min(2, os.cpu_count() or 1) if workers is None else workers
     start = time.perf_counter()
     outcomes = run_shards(tasks, workers, ray_address, progress, done, n_scenes * config.frames)
     skipped = {i: why for o in outcomes for i, why in o.skipped.items()}
     frames = sum(o.units for o in outcomes) - len(skipped) * config.frames
+    if fmt == "coco":  # every shard is complete here (a failed one raised): its parts make the whole
+        merge_fragments(out_dir, [s.index for s in plan_shards(n_scenes, shard_size)],
+                        {"description": f"mvrope-sim sequences, seed {seed}", "version": mvrope.__version__})
     return SequenceDatasetSummary(out_dir, n_scenes, frames, kept, len(outcomes), skipped,
                                   time.perf_counter() - start)

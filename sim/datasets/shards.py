@@ -54,11 +54,16 @@ def file_sha256(path: Path) -> str:
 
 
 def folder_files(root: Path, folders: list[str]) -> list[str]:
-    """Every file under ``folders`` (paths relative to ``root``), as sorted relative POSIX paths."""
+    """Every file under ``folders`` (paths relative to ``root``; a path that is a file is itself),
+    as sorted relative POSIX paths."""
     root = Path(root)
     out = []
     for folder in folders:
-        out += [p.relative_to(root).as_posix() for p in (root / folder).rglob("*") if p.is_file()]
+        path = root / folder
+        if path.is_file():
+            out.append(Path(folder).as_posix())
+        else:
+            out += [p.relative_to(root).as_posix() for p in path.rglob("*") if p.is_file()]
     return sorted(out)
 
 
@@ -103,7 +108,8 @@ def shard_problem(root: Path, shard: Shard) -> str | None:
 
 
 def clear_shard(root: Path, shard: Shard, folders: list[str]) -> None:
-    """Remove a shard's record and item folders (and their temporary siblings) before it is made again."""
+    """Remove a shard's record and item folders or files (and their temporary siblings) before it is
+    made again."""
     root = Path(root)
     record = record_path(root, shard)
     record.unlink(missing_ok=True)
@@ -111,6 +117,8 @@ def clear_shard(root: Path, shard: Shard, folders: list[str]) -> None:
         stale.unlink(missing_ok=True)  # a record write that was cut short
     for folder in folders:
         target = root / folder
+        if target.is_file():
+            target.unlink()
         shutil.rmtree(target, ignore_errors=True)
         for stale in target.parent.glob(f".{target.name}.*.partial") if target.parent.is_dir() else ():
             shutil.rmtree(stale, ignore_errors=True)

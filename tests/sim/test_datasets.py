@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mvrope.cli import main as mvrope_main
@@ -175,3 +176,37 @@ def test_a_ray_address_nothing_answers_at_is_a_one_line_error_before_anything_is
     err = capsys.readouterr().err.strip()
     assert err.endswith("--ray 127.0.0.1:1: no Ray cluster answers there (Connection refused)") and "\n" not in err
     assert not out.exists()
+
+
+def test_coco_annotations_read_back_with_pycocotools_equal_the_instance_masks(tmp_path, scene):
+    from pycocotools.coco import COCO
+
+    from mvrope.io.sequence_folder import SequenceFolder
+    from mvrope.types import BACKGROUND_ID
+
+    out = tmp_path / "coco"
+    assert mvrope_main([*make_args(scene, out, 3, 2), "--format", "coco"]) == 0
+    coco = COCO(str(out / "coco" / "instances.json"))
+    assert sorted(c["name"] for c in coco.loadCats(coco.getCatIds())) == sorted(
+        ["bottle", "bowl", "camera", "can", "laptop", "mug"])
+    n_images = n_instances = 0
+    for scene_index in range(3):
+        sequence = SequenceFolder(out / f"sequences/{scene_index:05d}", undistort=False)
+        for i in range(len(sequence)):
+            frame = sequence.frame(i)
+            image_id = scene_index * 1_000_000 + i + 1
+            image = coco.loadImgs(image_id)[0]
+            assert (out / image["file_name"]).is_file() and (image["height"], image["width"]) == frame.mask.shape
+            anns = {a["id"] - image_id * 256: a for a in coco.loadAnns(coco.getAnnIds(imgIds=image_id))}
+            present = {inst.inst_id: inst.class_id for inst in frame.instances
+                       if inst.inst_id != BACKGROUND_ID and (frame.mask == inst.inst_id).any()}
+            assert set(anns) == set(present)
+            for inst_id, ann in anns.items():
+                truth = frame.mask == inst_id
+                assert np.array_equal(coco.annToMask(ann).astype(bool), truth)  # RLE decodes to the mask exactly
+                assert ann["category_id"] == present[inst_id] and ann["area"] == truth.sum()
+                rows, cols = np.nonzero(truth)
+                assert ann["bbox"] == [cols.min(), rows.min(), cols.max() - cols.min() + 1, rows.max() - rows.min() + 1]
+            n_images += 1
+            n_instances += len(anns)
+    assert len(coco.imgs) == n_images == 9 and len(coco.anns) == n_instances > 0
