@@ -19,7 +19,7 @@ def _fractions(text: str) -> tuple[float, ...]:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("dataset", help="make NOCS training data sets")
+    p = sub.add_parser("dataset", help="make data sets (NOCS training views, sequences) and summarise them")
     verbs = p.add_subparsers(dest="dataset_verb", required=True, metavar="ACTION")
     make = verbs.add_parser("make", help="make (or resume) a training set")
     make.add_argument("--kind", default="camera",
@@ -49,6 +49,15 @@ def register(sub) -> None:
     make.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_scene_selection(make)
     make.set_defaults(func=run)
+    summary = verbs.add_parser("summary", help="counts, size, pose and visibility distributions, a contact sheet")
+    summary.add_argument("dir", metavar="DIR", help="a data set folder made by dataset make")
+    summary.add_argument("--json", metavar="FILE", help="where to write the figures (default: DIR/summary.json)")
+    summary.add_argument("--sheet", metavar="FILE.png",
+                         help="where to write the contact sheet (default: DIR/contact_sheet.png)")
+    summary.add_argument("--max-images", type=int, metavar="N",
+                         help="read an even sample of N views (default: every view)")
+    summary.add_argument("--no-progress", action="store_true", help="no progress bar")
+    summary.set_defaults(func=run_summary)
 
 
 def run(args) -> int:
@@ -108,4 +117,32 @@ def _make_sequences(args) -> int:
     finally:
         bar.close()
     print(summary.describe())
+    return 0
+
+
+def run_summary(args) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from sim.datasets.summary import contact_sheet, describe, summarize, write_summary_json
+
+    if args.max_images is not None and args.max_images < 1:
+        raise ConfigError(f"--max-images must be >= 1, got {args.max_images}")
+    root = Path(args.dir)
+    bar = tqdm(desc="summary", unit="img", disable=args.no_progress, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    try:
+        figures = summarize(root, args.max_images, progress)
+    finally:
+        bar.close()
+    json_path = Path(args.json) if args.json else root / "summary.json"
+    write_summary_json(figures, json_path)
+    sheet = contact_sheet(root, Path(args.sheet) if args.sheet else root / "contact_sheet.png")
+    print(describe(figures))
+    print(f"figures: {json_path}; contact sheet: {sheet}")
     return 0

@@ -11,6 +11,20 @@ from pathlib import Path
 from mvrope.errors import InputFileError
 
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _current_umask()
+FILE_MODE = 0o666 & ~_UMASK
+DIR_MODE = 0o777 & ~_UMASK
+"""Modes of what is written: those of a plain open() / mkdir() under the process's umask (read at
+import), not the 0600 / 0700 that tempfile gives its temporary names: outputs are shared (a data set
+on a cluster's storage, a suite read by CI as another user)."""
+
+
 def write_failure(folder: str | Path, exc: OSError, name: str | None = None) -> InputFileError:
     """The one-line error for an OSError (ENOSPC, EACCES, EROFS ...) while writing ``folder``
     (``name``: the file inside it, when known); the caller removes what was written."""
@@ -25,6 +39,7 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
     try:
+        os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
@@ -67,6 +82,7 @@ class AtomicDirectory:
         try:
             self.final.parent.mkdir(parents=True, exist_ok=True)
             self.path = Path(tempfile.mkdtemp(dir=self.final.parent, prefix=f".{self.final.name}.", suffix=".partial"))
+            os.chmod(self.path, DIR_MODE)
         except OSError as exc:
             raise write_failure(self.final, exc) from None
         self._committed = False

@@ -67,6 +67,11 @@ def test_one_process_and_a_pool_make_the_same_bytes_and_a_rerun_keeps_them(tmp_p
     assert [s["scenes"][0]["seed"] for s in manifest["shards"]] == [scene_seed(7, i) for i in range(3)]
     for i in range(3):  # each sequence is the scene at its own seed
         assert json.loads((tmp_path / "one" / f"sequences/{i:05d}/sequence.json").read_text())["seed"] == scene_seed(7, i)
+    umask = os.umask(0)
+    os.umask(umask)
+    for rel in ("manifest.json", "shards/00000.json", "sequences/00000/0000_color.png", "sequences/00000/sequence.json"):
+        assert (tmp_path / "one" / rel).stat().st_mode & 0o777 == 0o666 & ~umask  # not tempfile's 0600
+    assert (tmp_path / "one" / "sequences/00000").stat().st_mode & 0o777 == 0o777 & ~umask
     mtimes = {p: (tmp_path / "one" / p).stat().st_mtime_ns for p in one}
     assert mvrope_main(make_args(scene, tmp_path / "one", 3, 1)) == 0  # complete: nothing is made again
     assert {p: (tmp_path / "one" / p).stat().st_mtime_ns for p in one} == mtimes
@@ -210,3 +215,34 @@ def test_coco_annotations_read_back_with_pycocotools_equal_the_instance_masks(tm
             n_images += 1
             n_instances += len(anns)
     assert len(coco.imgs) == n_images == 9 and len(coco.anns) == n_instances > 0
+
+
+def test_summary_counts_the_instances_and_draws_a_contact_sheet(tmp_path, scene):
+    import cv2
+
+    from mvrope.io.sequence_folder import SequenceFolder
+    from mvrope.types import CATEGORIES
+
+    out = tmp_path / "ds"
+    assert mvrope_main(make_args(scene, out, 2, 1)) == 0
+    assert mvrope_main(["dataset", "summary", str(out), "--no-progress"]) == 0
+    figures = json.loads((out / "summary.json").read_text())
+    expected, sizes = {}, {}
+    for k in range(2):
+        sequence = SequenceFolder(out / f"sequences/{k:05d}", undistort=False)
+        for o in sequence.objects:
+            sizes.setdefault(o["category"], []).append(100 * max(o["scale"]))
+        for i in range(len(sequence)):
+            frame = sequence.frame(i)
+            for inst in frame.instances:
+                if (frame.mask == inst.inst_id).any():
+                    category = CATEGORIES[inst.class_id - 1]
+                    expected[category] = expected.get(category, 0) + 1
+    assert figures["images_read"] == 6
+    assert figures["splits"]["sequences"]["instances_per_category"] == expected
+    for category, p in figures["object_size_cm"].items():  # the metric box's largest side, from gt.pkl
+        assert min(sizes[category]) * (1 - 1e-6) <= p["p5"] <= p["p50"] <= p["p95"] <= max(sizes[category]) * (1 + 1e-6)
+        if len(set(sizes[category])) == 1:
+            assert p["p50"] == pytest.approx(sizes[category][0], rel=1e-6)
+    sheet = cv2.imread(str(out / "contact_sheet.png"))
+    assert sheet is not None and sheet.shape[1] == 4 * 480
