@@ -34,9 +34,10 @@ def register(sub) -> None:
     make.add_argument("--ray", metavar="ADDRESS|auto",
                       help="make the shards on a Ray cluster at ADDRESS, or on a local one (auto); "
                            "needs the optional extra: pip install '.[ray]'")
-    make.add_argument("--format", default="nocs", choices=("nocs", "coco"),
-                      help="sequences: annotations besides the folders: nocs (none), coco (coco/instances.json, "
-                           "RLE masks) (default: nocs)")
+    make.add_argument("--format", default="nocs", choices=("nocs", "coco", "bop"),
+                      help="sequences: what goes beside the sequence folders: nothing (nocs), COCO instance "
+                           "annotations (coco/instances.json, RLE masks) or a BOP copy (bop/: models in mm, "
+                           "scene_gt, scene_gt_info, scene_camera, mask, mask_visib) (default: nocs)")
     make.add_argument("--shard-size", type=int, metavar="K",
                       help="scenes per shard (default: 4 sequences, or 10 camera scene folders)")
     make.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")

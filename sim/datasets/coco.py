@@ -21,8 +21,6 @@ from mvrope.io.coco_masks import encode_rle, mask_bbox
 from mvrope.io.sequence_folder import frame_stem, read_mask_png, read_meta
 from mvrope.types import BACKGROUND_ID, CATEGORIES, CATEGORY_IDS
 
-FORMATS: tuple[str, ...] = ("nocs", "coco")
-"""Annotation formats of ``dataset make --format``: nocs (the folders alone) and coco (plus COCO JSON)."""
 IMAGE_ID_STRIDE = 1_000_000
 """Image ids per scene: frame indices stay below it."""
 CATEGORIES_JSON = [{"id": CATEGORY_IDS[c], "name": c, "supercategory": "nocs"} for c in CATEGORIES]

@@ -28,13 +28,17 @@ import numpy as np
 import mvrope
 from mvrope.errors import ConfigError, InputFileError
 from mvrope.io.atomic import write_text_atomic
-from sim.datasets.coco import FORMATS, fragment_path, merge_fragments, sequence_fragment, write_fragment
+from sim.datasets import bop
+from sim.datasets.coco import fragment_path, merge_fragments, sequence_fragment, write_fragment
 from sim.datasets.runner import ShardOutcome, check_ray, run_shards
 from sim.datasets.shards import Shard, clear_shard, plan_shards, shard_problem, write_record
 
 log = logging.getLogger(__name__)
 
 SCHEMA = "mvrope-sequence-dataset/1"
+FORMATS: tuple[str, ...] = ("nocs", "coco", "bop")
+"""What ``--format`` adds to the sequence folders: nothing (nocs), COCO instance annotations
+(:mod:`sim.datasets.coco`) or a BOP copy with its models (:mod:`sim.datasets.bop`)."""
 DEFAULT_SHARD_SIZE = 4
 """Scenes per shard: small enough that a killed run loses little, large enough that records stay few."""
 _SEED_STREAM = 0x73657173  # "seqs"
@@ -68,24 +72,35 @@ class SequenceShardTask:
         return len(self.shard.items) * self.config.frames
 
     def run(self, state: dict) -> ShardOutcome:
-        from sim.generator import generate_sequence
+        from sim.generator import generate_sequence, prepare_scene
 
         root = Path(self.root)
         folders = [sequence_folder(i) for i in self.shard.items]
-        clear_shard(root, self.shard, [*folders, fragment_path(self.shard.index)])
-        skipped, seconds = {}, 0.0
+        extra = [fragment_path(self.shard.index), bop.info_fragment_path(self.shard.index),
+                 *(bop.scene_folder(i) for i in self.shard.items)]
+        clear_shard(root, self.shard, [*folders, *extra])
+        skipped, seconds, recorded, bop_infos = {}, 0.0, [], {}
         for index, seed in zip(self.shard.items, self.seeds):
             t0 = time.perf_counter()
+            config = dataclasses.replace(self.config, seed=seed)
             try:
-                generate_sequence(dataclasses.replace(self.config, seed=seed), root / sequence_folder(index))
+                settled = prepare_scene(config)
+                generate_sequence(config, root / sequence_folder(index), settled=settled)
             except ConfigError as exc:  # the scene's objects do not fit: the same arguments skip it again
                 skipped[index] = str(exc)
-            seconds += time.perf_counter() - t0
-        made = [f for i, f in zip(self.shard.items, folders) if i not in skipped]
-        recorded = list(made)
+                continue
+            finally:
+                seconds += time.perf_counter() - t0
+            recorded.append(sequence_folder(index))
+            if self.format == "bop":
+                written, infos = bop.write_bop_scene(root, sequence_folder(index), index, settled)
+                recorded += written
+                bop_infos.update(infos)
         if self.format == "coco":
             parts = [sequence_fragment(root, f, i) for i, f in zip(self.shard.items, folders) if i not in skipped]
             recorded.append(write_fragment(root, self.shard.index, parts))
+        if self.format == "bop":
+            recorded.append(bop.write_info_fragment(root, self.shard.index, bop_infos))
         write_record(root, self.shard, recorded, {"skipped": {str(i): why for i, why in skipped.items()}})
         return ShardOutcome(self.shard.index, self.units, skipped, {"generate": seconds})
 
@@ -145,7 +160,8 @@ def make_sequence_dataset(out_dir: str | Path, config, n_scenes: int, seed: int 
                           ray_address: str | None = None, fmt: str = "nocs", progress=None) -> SequenceDatasetSummary:
     """Make (or resume) ``n_scenes`` sequences of ``config`` (a SceneConfig) at ``out_dir``.
 
-    fmt : "nocs" (the sequence folders) or "coco" (also ``coco/instances.json``, :mod:`sim.datasets.coco`);
+    fmt : one of FORMATS: "nocs" (the sequence folders), "coco" (also ``coco/instances.json``) or
+    "bop" (also ``bop/``: models, scene folders, :mod:`sim.datasets.bop`);
     workers : processes (default: the CPU count, at most 2; 1 = this process); ray_address : run
     the shards on Ray instead ("auto" for a local instance); progress(frames done, frames in all).
     """
@@ -157,6 +173,13 @@ def make_sequence_dataset(out_dir: str | Path, config, n_scenes: int, seed: int 
         raise ConfigError(f"--shard-size must be >= 1, got {shard_size}")
     if fmt not in FORMATS:
         raise ConfigError(f"--format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    if fmt == "bop":
+        from sim.sensors import resolve_camera_params
+
+        params = resolve_camera_params(config.sensors)
+        if params is not None and params.lens is not None:
+            raise ConfigError("--format bop: BOP images are pinhole, and this camera has lens distortion "
+                              "(set [sensors.camera] distortion_model = \"none\")")
     if ray_address is not None:
         check_ray(ray_address)
     out_dir = Path(out_dir)
@@ -178,8 +201,11 @@ def make_sequence_dataset(out_dir: str | Path, config, n_scenes: int, seed: int 
     outcomes = run_shards(tasks, workers, ray_address, progress, done, n_scenes * config.frames)
     skipped = {i: why for o in outcomes for i, why in o.skipped.items()}
     frames = sum(o.units for o in outcomes) - len(skipped) * config.frames
+    shards = [s.index for s in plan_shards(n_scenes, shard_size)]
     if fmt == "coco":  # every shard is complete here (a failed one raised): its parts make the whole
-        merge_fragments(out_dir, [s.index for s in plan_shards(n_scenes, shard_size)],
-                        {"description": f"mvrope-sim sequences, seed {seed}", "version": mvrope.__version__})
+        merge_fragments(out_dir, shards, {"description": f"mvrope-sim sequences, seed {seed}",
+                                          "version": mvrope.__version__})
+    if fmt == "bop":
+        bop.merge_models_info(out_dir, shards)
     return SequenceDatasetSummary(out_dir, n_scenes, frames, kept, len(outcomes), skipped,
                                   time.perf_counter() - start)

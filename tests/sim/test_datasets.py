@@ -246,3 +246,62 @@ def test_summary_counts_the_instances_and_draws_a_contact_sheet(tmp_path, scene)
             assert p["p50"] == pytest.approx(sizes[category][0], rel=1e-6)
     sheet = cv2.imread(str(out / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] == 4 * 480
+
+
+def test_bop_copy_follows_the_toolkit_conventions_and_agrees_with_the_sequence(tmp_path, scene):
+    # BOP's own conventions (docs/bop_datasets_format.md): models in mm, cam_R_m2c row-major and
+    # cam_t_m2c in mm so that K (R x + t) projects a model point, mask = full silhouette, mask_visib
+    # = visible pixels. Checked against the sequence's own ground truth.
+    import cv2
+    import trimesh
+
+    from mvrope.io.sequence_folder import SequenceFolder
+
+    out = tmp_path / "bop"
+    assert mvrope_main([*make_args(scene, out, 2, 1), "--format", "bop"]) == 0
+    infos = json.loads((out / "bop/models/models_info.json").read_text())
+    for s in range(2):
+        sequence = SequenceFolder(out / f"sequences/{s:05d}", undistort=False)
+        folder = out / f"bop/train/{s:06d}"
+        cameras = json.loads((folder / "scene_camera.json").read_text())
+        gts = json.loads((folder / "scene_gt.json").read_text())
+        gt_infos = json.loads((folder / "scene_gt_info.json").read_text())
+        objects = {o["inst_id"]: o for o in sequence.objects}
+        for inst_id, o in objects.items():  # models: the metric box in mm
+            obj_id = s * 1000 + inst_id
+            mesh = trimesh.load(out / f"bop/models/obj_{obj_id:06d}.ply", process=False)
+            size = mesh.vertices.max(0) - mesh.vertices.min(0)
+            assert np.allclose(size, 1000 * np.asarray(o["scale"]), rtol=1e-5)
+            info = infos[str(obj_id)]
+            assert np.allclose([info["size_x"], info["size_y"], info["size_z"]], size, rtol=1e-5)
+            assert info["diameter"] <= np.linalg.norm(size) + 1e-6 and info["diameter"] >= size.max() - 1e-6
+            assert ("symmetries_continuous" in info) == o["symmetric"]
+        for i in range(len(sequence)):
+            frame = sequence.frame(i)
+            K = np.array(cameras[str(i)]["cam_K"]).reshape(3, 3)
+            assert np.allclose(K, sequence.intrinsics.K) and cameras[str(i)]["depth_scale"] == 1.0
+            assert (folder / f"rgb/{i:06d}.png").read_bytes() == (sequence.path / f"{i:04d}_color.png").read_bytes()
+            assert (folder / f"depth/{i:06d}.png").read_bytes() == (sequence.path / f"{i:04d}_depth.png").read_bytes()
+            for k, (gt, info) in enumerate(zip(gts[str(i)], gt_infos[str(i)])):
+                inst_id = gt["obj_id"] - s * 1000
+                R, t = np.array(gt["cam_R_m2c"]).reshape(3, 3), np.array(gt["cam_t_m2c"])
+                T_truth = np.linalg.inv(frame.T_world_cam) @ np.array(objects[inst_id]["T_world_obj"])
+                assert np.allclose(R, T_truth[:3, :3], atol=1e-9) and np.allclose(t, 1000 * T_truth[:3, 3], atol=1e-6)
+                full = cv2.imread(str(folder / f"mask/{i:06d}_{k:06d}.png"), cv2.IMREAD_UNCHANGED) > 0
+                visib = cv2.imread(str(folder / f"mask_visib/{i:06d}_{k:06d}.png"), cv2.IMREAD_UNCHANGED) > 0
+                assert np.array_equal(visib, frame.mask == inst_id)
+                # the rendered visible pixels lie in the silhouette (rasterisers differ on edge pixels: 1 px)
+                grown = cv2.dilate(full.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+                assert np.all(grown[visib])
+                # every model vertex in front of the camera projects into the silhouette (1 px)
+                mesh = trimesh.load(out / f"bop/models/obj_{gt['obj_id']:06d}.ply", process=False)
+                p = mesh.vertices @ R.T + t
+                uv = np.rint(p[:, :2] / p[:, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]).astype(int)
+                inside = (uv[:, 0] >= 0) & (uv[:, 0] < full.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < full.shape[0])
+                assert np.all(grown[uv[inside, 1], uv[inside, 0]])
+                # and the silhouette lies in the convex hull of the projected vertices (1 px): not too big
+                hull = np.zeros(full.shape, np.uint8)
+                cv2.fillConvexPoly(hull, cv2.convexHull(uv.astype(np.int32)), 1)
+                assert np.all(cv2.dilate(hull, np.ones((3, 3), np.uint8))[full] > 0)
+                assert info["px_count_all"] == full.sum() and info["px_count_visib"] == visib.sum()
+                assert info["visib_fract"] == pytest.approx(visib.sum() / full.sum())
