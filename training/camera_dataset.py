@@ -32,12 +32,12 @@ from pathlib import Path
 from typing import Callable
 
 import mvrope
-from mvrope.errors import ConfigError, InputFileError
-from mvrope.io.atomic import write_text_atomic
+from mvrope.errors import ConfigError
 from mvrope.io.sequence_folder import DEPTH_SCALE
 from mvrope.types import CATEGORY_IDS
 from sim.datasets.runner import ShardOutcome, check_ray, run_shards
-from sim.datasets.shards import Shard, clear_shard, plan_shards, read_record, shard_problem, write_record
+from sim.datasets.shards import (Shard, clear_shard, plan_shards, prepare_manifest, read_record, shard_problem,
+                                 write_record)
 from training.camera_layout import MAX_VIEWS_PER_SCENE, NOCS_SYNSETS, SCHEMA, SPLITS, scene_complete, scene_dir
 from training.camera_scene import SETTLE, SceneJob, SceneTimings, WorkerState, make_scene_folder
 
@@ -127,25 +127,7 @@ def _manifest(seed, n_scenes_by_split, views, width, height, fractions, models, 
 def _prepare_output(out_dir: Path, manifest: dict) -> bool:
     """Write the manifest, or check that the one there is the same; remove stale partial folders.
     True when the data set there was made before shards (its manifest has no shard_size)."""
-    path = out_dir / "manifest.json"
-    text = json.dumps(manifest, indent=2) + "\n"
-    legacy = False
-    if path.is_file():
-        try:
-            existing = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputFileError(path, f"not valid JSON: {exc}") from None
-        wanted = json.loads(text)
-        legacy = isinstance(existing, dict) and "shard_size" not in existing
-        if legacy:
-            wanted.pop("shard_size")
-        if existing != wanted:
-            raise InputFileError(path, "the folder holds a data set made with other arguments; "
-                                       "use a new --out or the same arguments to resume")
-    elif out_dir.is_dir() and any(out_dir.iterdir()):
-        raise InputFileError(out_dir, "folder exists, is not empty and has no manifest.json")
-    else:
-        write_text_atomic(path, text)
+    legacy = prepare_manifest(out_dir, manifest, json.dumps(manifest, indent=2) + "\n", legacy_keys=("shard_size",))
     for split in SPLITS:
         folder = out_dir / split
         if folder.is_dir():

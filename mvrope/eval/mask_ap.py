@@ -11,8 +11,6 @@ from __future__ import annotations
 import contextlib
 import io
 
-import numpy as np
-
 from mvrope.io.coco_masks import encode_rle, mask_bbox
 from mvrope.types import CATEGORIES
 

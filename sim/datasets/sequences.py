@@ -16,7 +16,6 @@ arguments skip it again. Sharding, resuming and the workers: :mod:`sim.datasets.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import os
 import time
@@ -26,12 +25,11 @@ from pathlib import Path
 import numpy as np
 
 import mvrope
-from mvrope.errors import ConfigError, InputFileError
-from mvrope.io.atomic import write_text_atomic
+from mvrope.errors import ConfigError
 from sim.datasets import bop
 from sim.datasets.coco import fragment_path, merge_fragments, sequence_fragment, write_fragment
 from sim.datasets.runner import ShardOutcome, check_ray, run_shards
-from sim.datasets.shards import Shard, clear_shard, plan_shards, shard_problem, write_record
+from sim.datasets.shards import Shard, clear_shard, plan_shards, prepare_manifest, shard_problem, write_record
 
 log = logging.getLogger(__name__)
 
@@ -135,24 +133,6 @@ def manifest(config, n_scenes: int, seed: int, shard_size: int, fmt: str = "nocs
             "seed": seed, "scenes": n_scenes, "shard_size": shard_size, "format": fmt, "scene": scene,
             "shards": [{"shard": s.index, "scenes": [{"index": i, "seed": scene_seed(seed, i)} for i in s.items]}
                        for s in plan_shards(n_scenes, shard_size)]}
-
-
-def prepare_manifest(out_dir: Path, wanted: dict) -> None:
-    """Write the manifest, or check that the one there is the same (a resumed run)."""
-    path = out_dir / "manifest.json"
-    text = json.dumps(wanted, indent=1, sort_keys=True) + "\n"
-    if path.is_file():
-        try:
-            existing = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            raise InputFileError(path, f"not a readable JSON manifest: {exc}") from None
-        if existing != json.loads(text):
-            raise InputFileError(path, "the folder holds a data set made with other arguments; "
-                                       "use a new --out or the same arguments to resume")
-    elif out_dir.is_dir() and any(out_dir.iterdir()):
-        raise InputFileError(out_dir, "folder exists, is not empty and has no manifest.json")
-    else:
-        write_text_atomic(path, text)
 
 
 def make_sequence_dataset(out_dir: str | Path, config, n_scenes: int, seed: int = 0,

@@ -18,6 +18,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+from mvrope.errors import InputFileError
 from mvrope.io.atomic import write_text_atomic
 
 RECORD_DIR = "shards"
@@ -122,3 +123,29 @@ def clear_shard(root: Path, shard: Shard, folders: list[str]) -> None:
         shutil.rmtree(target, ignore_errors=True)
         for stale in target.parent.glob(f".{target.name}.*.partial") if target.parent.is_dir() else ():
             shutil.rmtree(stale, ignore_errors=True)
+
+
+def prepare_manifest(out_dir: Path, wanted: dict, text: str | None = None, legacy_keys: tuple[str, ...] = ()) -> bool:
+    """Write the data set's manifest (``text``, default ``wanted`` as sorted JSON), or check that the
+    one there is the same: a resumed run. True when the one there lacks ``legacy_keys`` (a data set
+    made by an older version) and equals ``wanted`` without them; other arguments are an error."""
+    path = Path(out_dir) / "manifest.json"
+    text = text if text is not None else json.dumps(wanted, indent=1, sort_keys=True) + "\n"
+    if path.is_file():
+        try:
+            existing = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise InputFileError(path, f"not a readable JSON manifest: {exc}") from None
+        wanted = json.loads(text)
+        legacy = isinstance(existing, dict) and bool(legacy_keys) and not any(k in existing for k in legacy_keys)
+        if legacy:
+            for key in legacy_keys:
+                wanted.pop(key, None)
+        if existing != wanted:
+            raise InputFileError(path, "the folder holds a data set made with other arguments; "
+                                       "use a new --out or the same arguments to resume")
+        return legacy
+    if Path(out_dir).is_dir() and any(Path(out_dir).iterdir()):
+        raise InputFileError(out_dir, "folder exists, is not empty and has no manifest.json")
+    write_text_atomic(path, text)
+    return False
