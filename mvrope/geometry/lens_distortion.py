@@ -191,6 +191,32 @@ def undistortion_maps(lens: LensDistortion, K: np.ndarray, width: int, height: i
     return cv2.initUndistortRectifyMap(K, lens.cv_coeffs, R, new_K, size, cv2.CV_32FC1)
 
 
+def covering_zoom(lens: LensDistortion, K: np.ndarray, width: int, height: int, tol: float = 1e-5) -> float:
+    """The smallest focal scale s >= 1 such that the pinhole camera of K with fx, fy times s (same
+    principal point, same size) sees only rays the distorted image of K holds: 1 for a barrel lens
+    (the distorted image covers more than the pinhole one), a little above 1 where the corners are
+    pulled in (pincushion). Found by bisection on the image border (rays shrink monotonically with s)."""
+    K = np.asarray(K, dtype=np.float64)
+    border = image_border_pixels(width, height)
+    centred = (border - K[[0, 1], [2, 2]]) / K[[0, 1], [0, 1]]
+
+    def covered(scale: float) -> bool:
+        uv = lens.project(centred / scale, K)
+        return bool(np.all((uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5)
+                           & (uv[:, 1] <= height - 0.5)))
+
+    if covered(1.0):
+        return 1.0
+    lo, hi = 1.0, 2.0
+    if not covered(hi):
+        raise ValueError(f"distortion {lens.model} {list(lens.coeffs)}: no pinhole camera zoomed up to 2x "
+                         f"inside the {width}x{height} image")
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if covered(mid) else (mid, hi)
+    return hi
+
+
 class Undistorter:
     """Resamples images of a distorted camera onto its pinhole camera (by default the same K, same
     size; ``new_K`` and a rectifying rotation ``R`` for a stereo pair): what the readers do for the

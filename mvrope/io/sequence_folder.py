@@ -7,6 +7,7 @@ and a small thread pool (PNG encoding releases the GIL), so a sequence appears w
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import pickle
@@ -18,7 +19,7 @@ import cv2
 import numpy as np
 
 from mvrope.errors import InputFileError
-from mvrope.geometry.lens_distortion import LensDistortion, Undistorter
+from mvrope.geometry.lens_distortion import LensDistortion, Undistorter, covering_zoom
 from mvrope.io.atomic import AtomicDirectory, write_failure
 from mvrope.io.frame_files import check_frame_files, check_png_sizes
 from mvrope.io.nocs_coord import coord_png_to_nocs
@@ -296,9 +297,11 @@ class SequenceFolder:
     A camera with a lens (sequence.json "intrinsics" with "distortion_model" and
     "distortion_coeffs", :mod:`mvrope.geometry.lens_distortion`): with ``undistort`` (default) every
     image of a frame is resampled onto the pinhole camera of the same K and size as it loads (colour
-    bilinear; depth, mask and NOCS nearest), so ``intrinsics`` describes them exactly; ``lens`` is
-    the distortion (None for a pinhole camera) and the Sequence's ``meta["distortion"]`` says what
-    was done.
+    bilinear; depth, mask and NOCS nearest), its focal lengths scaled up just enough that every
+    pixel has a source where the lens pulls the corners in
+    (:func:`mvrope.geometry.lens_distortion.covering_zoom`, 1 for a barrel lens), so ``intrinsics``
+    describes them exactly; ``lens`` is the distortion (None for a pinhole camera) and the
+    Sequence's ``meta["distortion"]`` says what was done.
     """
 
     def __init__(self, path: str | Path, undistort: bool = True):
@@ -317,8 +320,17 @@ class SequenceFolder:
             self.lens = LensDistortion.from_dict(self.meta["intrinsics"])
         except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as exc:
             raise InputFileError(meta_path, f"bad intrinsics: {exc}") from None
-        I = self.intrinsics
-        self._undistorter = Undistorter(self.lens, I.K, I.width, I.height) if undistort and self.lens else None
+        self._undistorter, self.undistort_zoom = None, 1.0
+        if undistort and self.lens is not None:
+            I = self.intrinsics
+            try:
+                self.undistort_zoom = covering_zoom(self.lens, I.K, I.width, I.height)
+            except ValueError as exc:
+                raise InputFileError(meta_path, f"bad intrinsics: {exc}") from None
+            # pincushion corners: zoom in so that every pinhole pixel has a source (a black rim
+            # would be static texture to the flow)
+            self.intrinsics = dataclasses.replace(I, fx=I.fx * self.undistort_zoom, fy=I.fy * self.undistort_zoom)
+            self._undistorter = Undistorter(self.lens, I.K, I.width, I.height, new_K=self.intrinsics.K)
         self.timestamps_s = _finite_array(meta_path, "timestamps", self.meta["timestamps"])
         if self.timestamps_s.size == 0:
             raise InputFileError(meta_path, "timestamps: no frames")
@@ -343,9 +355,15 @@ class SequenceFolder:
         """The folder as the readers' common in-memory :class:`mvrope.types.Sequence`."""
         meta = self.meta
         if self.lens is not None:
+            if self._undistorter is None:
+                applied = "none: images as recorded"
+            elif self.undistort_zoom == 1.0:
+                applied = "undistorted on load onto the same K"
+            else:
+                applied = (f"undistorted on load onto K with fx and fy times {self.undistort_zoom:.6f}, so that "
+                           f"every pixel has a source in the recorded image")
             meta = {**meta, "distortion": {"model": self.lens.model, "coefficients": list(self.lens.coeffs),
-                                           "applied": "undistorted on load onto the same K" if self._undistorter
-                                           else "none: images as recorded"}}
+                                           "applied": applied}}
         return Sequence(name=str(self.path), intrinsics=self.intrinsics, timestamps_s=self.timestamps_s,
                         load_frame=self.frame, T_world_cam=self.T_world_cam,
                         T_cam_imu=self.extrinsics.get("T_cam_imu"), T_left_right=self.extrinsics.get("T_left_right"),

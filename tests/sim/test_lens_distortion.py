@@ -217,3 +217,32 @@ def test_the_reader_undistorts_a_lens_sequence_back_onto_its_pinhole_camera(tmp_
         assert np.median(np.abs(b.nocs[on_object] - a.nocs[on_object])) < 1.5 / 255
         assert b.right_rgb.shape == a.right_rgb.shape
         assert np.mean(np.abs(b.right_rgb[2:-2, 2:-2].astype(float) - a.right_rgb[2:-2, 2:-2])) < 2.6
+
+
+def test_a_pincushion_lens_is_undistorted_onto_a_zoomed_pinhole_with_a_source_for_every_pixel(tmp_path, tiny_scene):
+    # r_d = r (1 + k1 r^2), k1 > 0, pulls the image's corners in: the pinhole image of the same K would
+    # have a black rim (static texture to the flow: the stereo SLAM lost 19 of 60 frames on the D435's
+    # lens before this). The reader zooms by the s that takes the corner ray r_c / s onto the corner:
+    # (1 / s) (1 + k1 r_c^2 / s^2) = 1, i.e. s^3 - s^2 - k1 r_c^2 = 0.
+    from mvrope.geometry.lens_distortion import covering_zoom
+
+    k1 = 0.15
+    lens = LensDistortion("radtan", (k1, 0.0, 0.0, 0.0))
+    K = np.array([[140.0, 0, 79.5], [0, 140.0, 59.5], [0, 0, 1]])
+    r_c = math.hypot(80.0 / 140.0, 60.0 / 140.0)  # the pixel edge at the corner, (-0.5, -0.5)
+    roots = np.roots([1.0, -1.0, 0.0, -k1 * r_c ** 2])
+    s = float(max(r.real for r in roots if abs(r.imag) < 1e-12))
+    assert covering_zoom(lens, K, 160, 120) == pytest.approx(s, abs=2e-5) and s > 1.02
+    assert covering_zoom(BARREL, CAMERA.K, CAMERA.width, CAMERA.height) == 1.0
+    out = tmp_path / "pincushion"
+    config = lens_scene(tiny_scene, lens)
+    generate_sensor_variants([config], [out])
+    seq = read_sequence(out)
+    recorded = SequenceFolder(out, undistort=False).intrinsics
+    zoom = covering_zoom(lens, recorded.K, recorded.width, recorded.height)
+    assert seq.intrinsics.fx == pytest.approx(recorded.fx * zoom) and seq.intrinsics.cx == recorded.cx
+    assert seq.meta["distortion"]["applied"].startswith(f"undistorted on load onto K with fx and fy times {zoom:.6f}")
+    for i in range(len(seq)):
+        frame = seq.frame(i)
+        dark = np.all(frame.color_rgb == 0, axis=-1)
+        assert not dark[0].any() and not dark[-1].any() and not dark[:, 0].any() and not dark[:, -1].any()
