@@ -28,7 +28,8 @@ def register(sub) -> None:
     make.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it exists)")
     make.add_argument("--images", type=int, metavar="N",
                       help="camera: number of images (rounded up to whole scene folders)")
-    make.add_argument("--scenes", type=int, metavar="N", help="sequences: number of sequences")
+    make.add_argument("--scenes", type=int, metavar="N",
+                      help="sequences: number of sequences; camera: number of scene folders (instead of --images)")
     make.add_argument("--workers", type=int, metavar="N",
                       help="worker processes (default: the CPU count, at most 2; 1 = this process)")
     make.add_argument("--ray", metavar="ADDRESS|auto",
@@ -70,8 +71,12 @@ def run(args) -> int:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     if args.kind == "sequences":
         return _make_sequences(args)
-    if args.images is None:
-        raise ConfigError("--kind camera needs --images N")
+    if (args.images is None) == (args.scenes is None):
+        raise ConfigError("--kind camera needs --images N or --scenes N (scene folders of --views-per-scene views)")
+    if args.scenes is not None:
+        if args.scenes < 1:
+            raise ConfigError(f"--scenes must be a positive number of scenes, got {args.scenes}")
+        args.images = args.scenes * args.views_per_scene
     if args.format != "nocs":
         raise ConfigError(f"--format {args.format}: --kind camera writes the NOCS CAMERA layout only, so far")
     from training.camera_dataset import DEFAULT_SHARD_SIZE, make_camera_dataset

@@ -249,3 +249,15 @@ def test_a_data_set_made_before_shards_is_resumed_by_adopting_its_complete_scene
     files = _files(old)
     assert {k: v for k, v in files.items() if k != "manifest.json"} == \
         {k: v for k, v in _files(dataset).items() if k != "manifest.json"}
+
+
+def test_scenes_on_the_command_line_are_scene_folders_of_the_views_asked_for(tmp_path):
+    from mvrope.cli import main as mvrope_main
+
+    out = tmp_path / "cli"
+    assert mvrope_main(["dataset", "make", "--kind", "camera", "--out", str(out), "--scenes", "2",
+                        "--views-per-scene", "1", "--split", "1,0,0", "--workers", "1", "--no-progress"]) == 0
+    assert sorted(p.name for p in (out / "train").iterdir()) == ["00000", "00001"]
+    assert json.loads((out / "manifest.json").read_text())["splits"]["train"]["images"] == 2
+    assert mvrope_main(["dataset", "make", "--kind", "camera", "--out", str(out), "--scenes", "2", "--images", "2",
+                        "--no-progress"]) == 2  # one or the other
