@@ -4,7 +4,8 @@ The flow source sits behind :class:`FlowEstimator` so a learned model (RAFT-styl
 Sec. III-A and DROID-SLAM) can replace the classical one. :class:`DisFlowEstimator` uses OpenCV's
 DIS optical flow (Kroeger et al., ECCV 2016) in both directions; its per-pixel confidence stands
 in for the learned weights Sigma_ij of eq. (1): forward-backward consistency
-exp(-|f(x) + b(x + f(x))|^2 / sigma^2), a photometric check, a texture term, and zero where the
+exp(-|f(x) + b(x + f(x))|^2 / sigma^2), a photometric check (after the global exposure gain
+between the two images, as an auto-exposure camera changes it), a texture term, and zero where the
 target leaves the image. :func:`flow_from_depth` gives the exact flow of a static scene from a
 depth map and two poses, the ground truth the estimators are scored against.
 """
@@ -27,6 +28,9 @@ resolution is consistent to ~0.3 px where it is right, occlusions give several p
 PHOTO_SIGMA_DN = 12.0
 """Colour difference (8-bit grey) at which the photometric confidence falls to 1/e: above the
 shading change between views and the render noise, below an occluded or wrong match."""
+EXPOSURE_MIN_DN = 8.0
+"""Pixels darker than this (8-bit grey) do not count toward the exposure gain between two views
+(auto-exposure scales the whole image; the photometric check compares i with j times that gain)."""
 TEXTURE_GRAD_DN = 6.0
 """Mean Sobel gradient magnitude (8-bit grey per px) of a cell at which it counts as textured;
 flow in cells with less is interpolated by DIS from its neighbours, not measured."""
@@ -87,7 +91,10 @@ def pixel_confidence(gray_i: np.ndarray, gray_j: np.ndarray, flow_ij: np.ndarray
     gx, gy = _pixel_grid(H, W, "float32")
     tx, ty = gx + flow_ij[..., 0], gy + flow_ij[..., 1]
     inside = (tx >= 0) & (tx <= W - 1) & (ty >= 0) & (ty <= H - 1)
-    photo = np.abs(gray_i.astype(np.float32) - warp(gray_j.astype(np.float32), flow_ij))
+    gi, gj = gray_i.astype(np.float32), warp(gray_j.astype(np.float32), flow_ij)
+    lit = inside & (gi > EXPOSURE_MIN_DN) & (gj > EXPOSURE_MIN_DN)
+    gain = float(gi[lit].sum() / gj[lit].sum()) if lit.any() else 1.0  # the exposure change between the views
+    photo = np.abs(gi - np.float32(gain) * gj)
     conf = np.exp(-(photo / PHOTO_SIGMA_DN) ** 2)
     if flow_ji is not None:
         back = warp(flow_ji, flow_ij)

@@ -124,3 +124,18 @@ def test_grid_block_mean_equals_the_mean_over_each_cells_block(shape):
     got = grid.block_mean(image)
     assert got.shape == expected.shape
     assert np.abs(got - expected).max() < BLOCK_MEAN_REL * np.abs(expected).max()
+
+
+def test_the_photometric_check_compares_after_the_exposure_gain_between_the_two_images():
+    # Auto-exposure scales a whole image: a 20 % brighter copy (zero flow) differs by ~25 DN at mid
+    # grey, twice PHOTO_SIGMA_DN, yet it is the same view; after the global gain it matches exactly.
+    from mvrope.slam.flow import pixel_confidence
+
+    rng = np.random.default_rng(3)
+    gray = rng.uniform(40, 200, (60, 80)).astype(np.uint8)
+    brighter = np.clip(np.rint(gray.astype(np.float64) * 1.2), 0, 255).astype(np.uint8)
+    zero = np.zeros((60, 80, 2), np.float32)
+    conf = pixel_confidence(gray, brighter, zero, zero)
+    assert conf.min() > 0.99  # rounding to 8 bits leaves at most half a DN after the gain
+    shifted = np.roll(brighter, 7, axis=1)  # a wrong match stays unconfident
+    assert np.median(pixel_confidence(gray, shifted, zero, zero)) < 0.05
