@@ -13,7 +13,6 @@ one when T = 0). With ``readout_s = 0`` this is a global shutter's motion blur
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import numpy as np
