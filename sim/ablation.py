@@ -2,8 +2,9 @@
 trajectory, seed and random streams (``mvrope ablate``).
 
 A parameter is named ``depth.<key>`` (a parameter of the chosen depth model, e.g.
-``depth.noise_scale``), ``imu.<key>`` (e.g. ``imu.accel_noise_density``) or ``stereo.baseline_m`` (which turns the
-stereo pair on).
+``depth.noise_scale``), ``imu.<key>`` (e.g. ``imu.accel_noise_density``), ``camera.<key>`` (a
+parameter of the colour camera preset, e.g. ``camera.read_noise_e``, ``camera.distortion_coeffs``
+with list values) or ``stereo.baseline_m`` (which turns the stereo pair on).
 The sweep renders every frame once (``sim.generator.generate_sensor_variants``) and writes
 
     OUT/ablation.json                 param, values, and the folder of each value
@@ -41,16 +42,51 @@ def _known_params() -> list[str]:
     return names + [f"stereo.{k}" for k in _STEREO_KEYS]
 
 
+_BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
+
+
+def split_top_level(text: str) -> list[str]:
+    """"1,[0.1, -0.2],'a,b'" -> ["1", "[0.1, -0.2]", "'a,b'"]: split at the commas outside
+    brackets and quotes."""
+    tokens, depth, quote, start = [], 0, None, 0
+    for i, ch in enumerate(text):
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch == "[":
+            depth += 1
+        elif ch == "]":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            tokens.append(text[start:i])
+            start = i + 1
+    tokens.append(text[start:])
+    if depth or quote:
+        raise ConfigError(f"--values: unbalanced brackets or quotes in {text!r}")
+    return [t.strip() for t in tokens]
+
+
+def parse_value(token: str):
+    """One TOML value: a number, true/false, a list such as [0.1, -0.2, 0, 0], a quoted string,
+    or a bare word (``radtan``, ``d435``) taken as a string."""
+    if _BARE_WORD.fullmatch(token) and token not in ("true", "false", "inf", "nan"):
+        return token
+    try:
+        return tomllib.loads(f"v = {token}")["v"]
+    except tomllib.TOMLDecodeError:
+        raise ConfigError(f"--values: {token!r} is not a number, true/false, a [list] or a word") from None
+
+
 def parse_values(text: str) -> list:
-    """"0.5,1,2" -> [0.5, 1, 2]: comma-separated TOML values (numbers, true/false)."""
-    values = []
-    for token in (t.strip() for t in text.split(",")):
-        try:
-            values.append(tomllib.loads(f"v = {token}")["v"])
-        except tomllib.TOMLDecodeError:
-            raise ConfigError(f"--values: {token!r} is not a number or true/false") from None
-    if not values:
+    """"0.5,1,2" -> [0.5, 1, 2]; "[0.1,-0.2,0,0],[0,0,0,0]" -> two lists; "none,radtan" -> two
+    strings: comma-separated TOML values (commas inside brackets belong to a list)."""
+    if not text.strip():
         raise ConfigError("--values: give at least one value")
+    tokens = split_top_level(text)
+    if not all(tokens):
+        raise ConfigError(f"--values: an empty value in {text!r}")
+    values = [parse_value(t) for t in tokens]
     if len(set(map(repr, values))) != len(values):
         raise ConfigError(f"--values: repeated value in {text!r}")
     return values
@@ -83,10 +119,18 @@ def with_param(config: SceneConfig, param: str, value) -> SceneConfig:
         raise ConfigError(f"--param {param}={value}: {exc}") from None
 
 
+def _value_text(value) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return "_".join(_value_text(v) for v in value)
+    return repr(value) if isinstance(value, float) else str(value)
+
+
 def variant_name(param: str, value) -> str:
-    """Folder name of one value: ``depth.noise_scale_0.5``."""
-    text = str(value).lower() if isinstance(value, bool) else repr(value) if isinstance(value, float) else str(value)
-    return re.sub(r"[^A-Za-z0-9._+-]", "_", f"{param}_{text}")
+    """Folder name of one value: ``depth.noise_scale_0.5``; a list's items joined by ``_``
+    (``camera.distortion_coeffs_0.1_-0.2_0_0``)."""
+    return re.sub(r"[^A-Za-z0-9._+-]", "_", f"{param}_{_value_text(value)}")
 
 
 @dataclass(frozen=True)

@@ -4,12 +4,14 @@ noise, and ``mvrope ablate`` sweeps that share scene, trajectory and random numb
 import dataclasses
 import hashlib
 import json
+import re
 
 import cv2
 import numpy as np
 import pytest
 
 from mvrope.cli import main as mvrope_main
+from mvrope.errors import ConfigError
 from mvrope.geometry.camera import backproject_depth_map
 from mvrope.io.sequence_folder import SequenceFolder
 from sim.config import load_scene_config, scene_config_from_dict
@@ -243,3 +245,38 @@ def test_override_tables_list_exactly_the_parameters_of_the_models():
     model_fields = {f.name for _, params in DEPTH_MODELS.values() for f in dataclasses.fields(params)}
     assert {f.name for f in dataclasses.fields(DepthParamsTable)} == model_fields
     assert {f.name for f in dataclasses.fields(ImuParamsTable)} == {f.name for f in dataclasses.fields(ImuParams)}
+
+
+def test_values_split_at_top_level_commas_into_numbers_words_and_lists():
+    from sim.ablation import parse_values, variant_name
+    assert parse_values("0.5, 2,true") == [0.5, 2, True]
+    assert parse_values("[0.1,-0.2,0,0], [0,0,0,0]") == [[0.1, -0.2, 0, 0], [0, 0, 0, 0]]
+    assert parse_values("none,radtan,'a,b'") == ["none", "radtan", "a,b"]
+    assert variant_name("camera.distortion_coeffs", [0.1, -0.2, 0, 0]) == "camera.distortion_coeffs_0.1_-0.2_0_0"
+    for bad, named in (("[0.1,0.2", "unbalanced"), ("1,,", "an empty value"), ("", "at least one"), ("0.1.2", "'0.1.2'"),
+                       ("[1,2],[1,2]", "repeated")):
+        with pytest.raises(ConfigError, match=re.escape(named)):
+            parse_values(bad)
+
+
+def test_ablation_of_the_lens_distortion_is_what_generate_writes_for_each_lens(tmp_path, scene_file):
+    """A sweep over distortion_coeffs renders each lens once; every member is byte for byte the
+    sequence `generate` writes with those coefficients in the scene file."""
+    out = tmp_path / "sweep"
+    lenses = ([0.0, 0.0, 0.0, 0.0], [-0.25, 0.08, 0.001, -0.0005])
+    assert mvrope_main(["ablate", "--out", str(out), "--scene", str(scene_file), "--frames", "2", "--camera", "phone",
+                        "--param", "camera.distortion_coeffs", "--values", ",".join(map(str, lenses)),
+                        "--no-progress"]) == 0
+    manifest = json.loads((out / "ablation.json").read_text())
+    assert manifest["values"] == [list(v) for v in lenses]
+    members = [SequenceFolder(out / n) for n in manifest["sequences"]]
+    assert [m.meta["intrinsics"].get("distortion_coeffs") for m in members] == [list(v) for v in lenses]
+    straight, barrel = (digest(m.path) for m in members)
+    assert straight["groundtruth.txt"] == barrel["groundtruth.txt"]
+    assert straight["objects.json"] == barrel["objects.json"]
+    assert straight["0000_mask.png"] != barrel["0000_mask.png"]  # the lens moves every object in the image
+    single_scene = tmp_path / "barrel.toml"
+    single_scene.write_text(SCENE_TOML + "[sensors.camera]\nmodel = 'phone'\n"
+                            f"distortion_coeffs = {lenses[1]}\n")
+    single = generate(single_scene, tmp_path / "single", "--frames", "2")
+    assert digest(single.path) == barrel
