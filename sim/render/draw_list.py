@@ -101,6 +101,11 @@ class StaticDrawList:
         self._origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
         self._camera_locations = camera_locations
 
+    def geometry(self) -> tuple["_Draw", ...]:
+        """Every draw (vertex array, element count, model matrix, sidedness), for passes with
+        programs of their own (``sim.render.normals_pass``)."""
+        return tuple(self._draws)
+
     def draw(self, framebuffer: int, width: int, height: int, bg_rgba, T_gl_cam_world: np.ndarray,
              P: np.ndarray, cam_position_world: np.ndarray) -> None:
         """Clear ``framebuffer`` to ``bg_rgba`` and draw the scene seen through view matrix

@@ -26,6 +26,7 @@ from scenes.textures import make_texture
 from sim.render.draw_list import StaticDrawList
 from sim.render.framebuffer import linear_depth_m, read_rgba_depth
 from sim.render.gl_camera import gl_pose_from_cv, make_opencv_camera, opencv_projection_matrix
+from sim.render.normals_pass import NormalsPass
 from sim.render.pyrender_compat import freeze_lights, import_pyrender, open_offscreen_renderer
 
 SMOOTH_CATEGORIES = frozenset({"bottle", "bowl", "can", "mug"})
@@ -204,6 +205,7 @@ class SceneRenderer:
         # lights; every later frame is drawn by the draw list (``sim.render.draw_list``)
         self._renderer.render(self._scene, flags=pyrender.RenderFlags.RGBA)
         self._draw_list = StaticDrawList(self._renderer._renderer, self._scene, _draw_rank)
+        self._normals_pass: NormalsPass | None = None
 
     def _front_to_back(self, scene):
         """pyrender's draw order for this scene: the draw list's (see ``_draw_rank``)."""
@@ -249,18 +251,31 @@ class SceneRenderer:
         rgba, _ = self._read(with_depth=False)
         return self._color(cv2.flip(rgba, 0))
 
-    def _submit(self, T_world_cam: np.ndarray, intrinsics: Intrinsics | None = None) -> None:
-        """Queue the drawing of one view (returns before the rasteriser has finished)."""
+    def render_normals(self, T_world_cam: np.ndarray, intrinsics: Intrinsics | None = None) -> np.ndarray:
+        """(H, W, 3) float32 unit surface normals in the OpenCV camera frame of the view at
+        T_world_cam, 0 where nothing was drawn: the surfaces :meth:`render` shades, pixel for pixel
+        (``sim.render.normals_pass``)."""
+        T_world_gl, P = self._view(T_world_cam, intrinsics)
+        if self._normals_pass is None:
+            self._normals_pass = NormalsPass(self._draw_list, self.intrinsics.width, self.intrinsics.height)
+        R_cv_world = np.asarray(T_world_cam, dtype=np.float64)[:3, :3].T
+        return self._normals_pass.render(invert_transform(T_world_gl), P, R_cv_world)
+
+    def _view(self, T_world_cam: np.ndarray, intrinsics: Intrinsics | None) -> tuple[np.ndarray, np.ndarray]:
+        """(pyrender camera pose, projection) of one view; makes the context current."""
         T_world_gl = gl_pose_from_cv(np.asarray(T_world_cam, dtype=np.float64))
         self._scene.set_pose(self._camera_node, T_world_gl)  # for pyrender passes on this scene
         self._renderer._platform.make_current()
         camera = self._camera_node.camera
         if intrinsics is None:
-            P = camera.get_projection_matrix()
-        else:
-            if (intrinsics.width, intrinsics.height) != (self.intrinsics.width, self.intrinsics.height):
-                raise ValueError("a view's intrinsics must keep the renderer's image size")
-            P = opencv_projection_matrix(intrinsics, camera.znear, camera.zfar)
+            return T_world_gl, camera.get_projection_matrix()
+        if (intrinsics.width, intrinsics.height) != (self.intrinsics.width, self.intrinsics.height):
+            raise ValueError("a view's intrinsics must keep the renderer's image size")
+        return T_world_gl, opencv_projection_matrix(intrinsics, camera.znear, camera.zfar)
+
+    def _submit(self, T_world_cam: np.ndarray, intrinsics: Intrinsics | None = None) -> None:
+        """Queue the drawing of one view (returns before the rasteriser has finished)."""
+        T_world_gl, P = self._view(T_world_cam, intrinsics)
         self._draw_list.draw(self._renderer._renderer._main_fb_ms, self.intrinsics.width, self.intrinsics.height,
                              self._scene.bg_color, invert_transform(T_world_gl), P, T_world_gl[:3, 3])
 
@@ -287,6 +302,10 @@ class SceneRenderer:
         return RenderedFrame(color_rgb=self._color(rgba), inst_ids=inst_ids, depth_m=depth_m)
 
     def close(self):
+        if self._normals_pass is not None and self._renderer is not None:
+            self._renderer._platform.make_current()
+            self._normals_pass.delete()
+            self._normals_pass = None
         if self._renderer is not None and self._context is None:
             self._renderer.delete()
         self._renderer = None
