@@ -240,8 +240,10 @@ def oracle_keyframes(sequence: Sequence, config: RunConfig,
 
 
 def run(sequence: Sequence, config: RunConfig,
-        progress: Callable[[int, int], None] | None = None) -> RunResult:
-    """Run the pipeline on a sequence. ``progress(done, total)`` is called after each keyframe."""
+        progress: Callable[[int, int], None] | None = None,
+        on_keyframe: Callable[[Keyframe, Frame], None] | None = None) -> RunResult:
+    """Run the pipeline on a sequence. ``progress(done, total)`` is called after each keyframe,
+    ``on_keyframe(keyframe, frame)`` after each keyframe has been fused (a live viewer's hook)."""
     start = time.perf_counter()
     check_stages_available(config)
     stage = NocsStage(config, resolve_mask_source(config, sequence), sequence)
@@ -266,6 +268,8 @@ def run(sequence: Sequence, config: RunConfig,
     for keyframe, frame in source:
         load_s += time.perf_counter() - t_load
         fusion.add_keyframe(keyframe)
+        if on_keyframe is not None:
+            on_keyframe(keyframe, frame)
         frame_indices.append(keyframe.frame_index)
         timestamps.append(keyframe.timestamp_s)
         ground_truth.append(tuple(frame.instances))

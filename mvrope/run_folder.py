@@ -47,10 +47,12 @@ class FolderRun:
 
 
 def run_sequence_folder(sequence_path, out_dir, config, overwrite: bool = False,
-                        progress: ProgressFactory | None = None, reader_options: dict | None = None) -> FolderRun:
+                        progress: ProgressFactory | None = None, reader_options: dict | None = None,
+                        viewer=None) -> FolderRun:
     """Run the pipeline (``config``: a :class:`mvrope.pipeline.RunConfig`) on the recording at
     ``sequence_path`` (any format :func:`mvrope.io.readers.read_sequence` reads, with its
-    ``reader_options``) and write OUT/."""
+    ``reader_options``) and write OUT/. ``viewer``: a :class:`mvrope.viewer.live_run.LiveRunView`
+    that sees each keyframe as it is fused and the written run at the end."""
     from mvrope.eval.run_report import contact_sheet_positions, keyframe_thumbnails, report_png
     from mvrope.io.readers import read_sequence
     from mvrope.io.run_output import check_output_folder, write_run
@@ -61,10 +63,15 @@ def run_sequence_folder(sequence_path, out_dir, config, overwrite: bool = False,
     sequence = read_sequence(sequence_path, **(reader_options or {}))
     n_steps = (len(keyframe_frame_indices(len(sequence), config.keyframe_every)) if config.oracle_poses
                else len(sequence))  # the SLAM reports progress per frame
-    result = run(sequence, config, progress=progress(n_steps) if progress is not None else None)
+    if viewer is not None:
+        viewer.start(sequence)
+    result = run(sequence, config, progress=progress(n_steps) if progress is not None else None,
+                 on_keyframe=viewer.keyframe if viewer is not None else None)
     results = run_nocs_results(result)
     evaluation = evaluate_run(result, results)
     images = keyframe_thumbnails(sequence, result, contact_sheet_positions(len(result.frame_indices)))
     png = report_png(result, evaluation, sequence.intrinsics.K, images)
     out = write_run(out_dir, result, results, evaluation.metrics, png, overwrite=overwrite)
+    if viewer is not None:
+        viewer.finish(out, sequence)
     return FolderRun(out, result, evaluation)

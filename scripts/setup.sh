@@ -17,7 +17,7 @@ for arg in "$@"; do
   esac
 done
 extras=()
-[ "$with_test" = 1 ] && extras+=(test ray)  # ray: the Ray test of mvrope dataset make --ray
+[ "$with_test" = 1 ] && extras+=(test ray view)  # ray: the Ray test of mvrope dataset make --ray; view: the viewer's tests
 [ "$with_bench" = 1 ] && extras+=(bench)
 extras_spec=""
 [ ${#extras[@]} -gt 0 ] && extras_spec="[$(IFS=,; echo "${extras[*]}")]"

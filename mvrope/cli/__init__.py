@@ -24,6 +24,8 @@ VERB_MODULES = (
     "mvrope.cli.dataset",
     "mvrope.cli.train",
     "mvrope.cli.sweep",
+    "mvrope.cli.export",
+    "mvrope.cli.view",
 )
 
 

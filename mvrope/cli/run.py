@@ -10,6 +10,7 @@ depth (oracle poses) or the SLAM's own depth is used.
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 from mvrope.errors import ConfigError
 
@@ -54,6 +55,8 @@ def register(sub) -> None:
                    help="report an object only when N or more views were posed with its class (1: all)")
     p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--view", action="store_true", help="stream the run to a rerun viewer as it goes (extra 'view')")
+    p.add_argument("--view-save", metavar="FILE.rrd", help="stream the run into a rerun file as it goes")
     p.set_defaults(func=run)
 
 
@@ -87,18 +90,30 @@ def reader_options(args) -> dict:
 
 
 def run(args) -> int:
+    viewer, rec = None, None
+    if args.view or args.view_save:
+        from mvrope.viewer.live_run import LiveRunView
+        from mvrope.viewer.recording import open_recording
+
+        if args.view_save and not args.view_save.endswith(".rrd"):
+            raise ConfigError(f"--view-save {args.view_save}: expected a .rrd file")
+        rec = open_recording(Path(args.out).name, save=args.view_save, spawn=args.view)
+        viewer = LiveRunView(rec)
     print(run_and_report(args.sequence, args.out, build_config(args), overwrite=args.overwrite,
-                         no_progress=args.no_progress, reader_options=reader_options(args)))
+                         no_progress=args.no_progress, reader_options=reader_options(args), viewer=viewer))
+    if rec is not None:
+        rec.flush()
+        rec.disconnect()
     return 0
 
 
 def run_and_report(sequence_path, out_dir, config, overwrite: bool = False, no_progress: bool = False,
-                   reader_options: dict | None = None) -> str:
+                   reader_options: dict | None = None, viewer=None) -> str:
     """Run the pipeline on a recording with a progress bar, write OUT/ and return its summary line."""
     from mvrope.cli.generate import progress_bar
     from mvrope.run_folder import run_sequence_folder
 
     outcome = run_sequence_folder(sequence_path, out_dir, config, overwrite=overwrite,
                                   progress=lambda n: progress_bar(n, "run", no_progress),
-                                  reader_options=reader_options)
+                                  reader_options=reader_options, viewer=viewer)
     return outcome.summary_line()

@@ -148,6 +148,12 @@ class NocsResult:
         return cls(**{key: d[key] for key in REQUIRED_KEYS})
 
 
+def posed_ground_truth(ground_truth):
+    """The instances (mvrope.types.FrameInstance) of a frame that carry a pose and extents: a NOCS
+    result's ground-truth rows, in order."""
+    return [g for g in ground_truth if g.T_cam_obj_sim3 is not None and g.nocs_extents is not None]
+
+
 def read_pickle_dict(path: str | os.PathLike) -> dict:
     """A pickled dict (a NOCS results or ground-truth pickle); any problem is InputFileError."""
     path = Path(path)

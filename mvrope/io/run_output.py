@@ -3,7 +3,8 @@
     OUT/trajectory.txt     keyframe poses T_world_cam, TUM format
     OUT/objects.json       per fused object: id, category, T_world_obj (rigid), scale (metric
                            extents), views, covariance
-    OUT/results/NNNN.pkl   per keyframe, named by frame, official NOCS results format
+    OUT/results/NNNN.pkl   per keyframe, named by frame, official NOCS results format (plus
+                           "image_path" and "gt_inst_ids": the instance id of each ground-truth row)
     OUT/metrics.json       when ground truth exists
     OUT/report.png         trajectory, per-object errors, AP curves
 
@@ -22,7 +23,7 @@ import numpy as np
 
 from mvrope.errors import InputFileError
 from mvrope.io.atomic import AtomicDirectory, write_failure
-from mvrope.io.nocs_results import NocsResult, save_results
+from mvrope.io.nocs_results import NocsResult, posed_ground_truth, save_results
 from mvrope.io.sequence_folder import frame_stem
 from mvrope.io.tum import TumTrajectory, write_tum
 from mvrope.types import CATEGORIES, ObjectEstimate, RunResult
@@ -74,9 +75,12 @@ def write_run(out_dir: str | Path, result: RunResult, results: Sequence[NocsResu
         root = folder.path
         write_tum(root / "trajectory.txt", TumTrajectory.from_poses(result.timestamps_s, result.T_world_cam))
         (root / "objects.json").write_text(json.dumps([object_record(o) for o in result.objects], indent=2) + "\n")
-        for frame_index, nocs_result in zip(result.frame_indices, results):
-            save_results(root / "results" / f"{frame_stem(int(frame_index))}.pkl", nocs_result,
-                         extra={"image_path": frame_stem(int(frame_index))})
+        for k, (frame_index, nocs_result) in enumerate(zip(result.frame_indices, results)):
+            extra = {"image_path": frame_stem(int(frame_index))}
+            if k < len(result.ground_truth):  # which instance each ground-truth row is (the viewer's error plots)
+                extra["gt_inst_ids"] = np.array([g.inst_id for g in posed_ground_truth(result.ground_truth[k])],
+                                                dtype=np.int64)
+            save_results(root / "results" / f"{frame_stem(int(frame_index))}.pkl", nocs_result, extra=extra)
         if not results:
             (root / "results").mkdir()
         if metrics is not None:

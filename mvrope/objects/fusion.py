@@ -23,7 +23,7 @@ import numpy as np
 from mvrope.errors import ConfigError
 from mvrope.geometry.camera import backproject_pixels
 from mvrope.geometry.transforms import invert_transform
-from mvrope.io.nocs_results import NocsResult
+from mvrope.io.nocs_results import NocsResult, posed_ground_truth
 from mvrope.objects.association import AssociationConfig, InstanceAssociator, mask_box_and_crop
 from mvrope.objects.pose_graph import (CameraEdge, IncrementalPoseGraph, ObjectEdge, PoseGraphConfig,
                                        PoseGraphProblem, PoseGraphSolution, solve_pose_graph)
@@ -251,7 +251,7 @@ def keyframe_nocs_result(ground_truth: Sequence[FrameInstance], class_ids, T_cam
                          scores) -> NocsResult:
     """One keyframe's official-format NOCS result: predictions (class ids, (N, 4, 4) Sim(3) poses in
     the camera frame, (N, 3) NOCS extents, scores) against the frame's instances that carry a pose."""
-    gts = [g for g in ground_truth if g.T_cam_obj_sim3 is not None and g.nocs_extents is not None]
+    gts = posed_ground_truth(ground_truth)
     pred_RTs = np.array(T_cam_obj_sim3, dtype=np.float64).reshape(-1, 4, 4)
     pred_RTs[:, 3] = [0.0, 0.0, 0.0, 1.0]  # exact, as the official evaluation asserts
     return NocsResult(

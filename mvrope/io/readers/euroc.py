@@ -6,9 +6,14 @@
       cam0/sensor.yaml    T_BS (sensor-to-body, 4x4 row-major "data"), resolution [w, h],
                           camera_model pinhole, intrinsics [fu, fv, cu, cv],
                           distortion_model radial-tangential, distortion_coefficients [k1, k2, p1, p2]
+                          (a fifth, k3, is accepted), or distortion_model equidistant (Kalibr's
+                          Kannala-Brandt fisheye, OpenCV's cv2.fisheye) with [k1, k2, k3, k4]
       cam0/data.csv       "#timestamp [ns],filename"; images in cam0/data/, 8-bit grey
       cam1/...            the right camera, likewise
-      imu0/sensor.yaml, imu0/data.csv     IMU (the body frame: its T_BS is the identity)
+      imu0/sensor.yaml, imu0/data.csv     IMU (the body frame: its T_BS is the identity); noise
+                          densities and random walks in Kalibr's keys, and optionally the turn-on
+                          bias std as gyroscope_bias_sigma / accelerometer_bias_sigma (rad/s, m/s^2;
+                          not Kalibr keys: what ``mvrope export --format euroc`` writes)
       state_groundtruth_estimate0/data.csv
                           timestamp [ns], p_RS_R xyz [m], q_RS w x y z (w first!), v_RS_R xyz [m/s],
                           b_w_RS_S xyz [rad/s], b_a_RS_S xyz [m/s^2]
@@ -73,8 +78,14 @@ RIGID_TOLERANCE = 1e-4
 
 _IMU_NOISE_KEYS = {"gyroscope_noise_density": "gyro_noise_density", "gyroscope_random_walk": "gyro_random_walk",
                    "accelerometer_noise_density": "accel_noise_density",
-                   "accelerometer_random_walk": "accel_random_walk"}
-"""imu0/sensor.yaml's noise keys (Kalibr's names) -> ImuNoise's."""
+                   "accelerometer_random_walk": "accel_random_walk",
+                   "gyroscope_bias_sigma": "gyro_bias_sigma", "accelerometer_bias_sigma": "accel_bias_sigma"}
+"""imu0/sensor.yaml's noise keys (Kalibr's names, and the two turn-on bias keys mvrope's export
+adds) -> ImuNoise's."""
+RADTAN_NAMES = ("radial-tangential", "radtan", "plumb_bob")
+"""distortion_model names of OpenCV's radial-tangential model (EuRoC / Kalibr, short, ROS)."""
+EQUIDISTANT_NAMES = ("equidistant",)
+"""distortion_model names of the Kannala-Brandt fisheye model (Kalibr's)."""
 
 
 MAX_YAML_NESTING = 64
@@ -99,6 +110,7 @@ def read_sensor_yaml(path: str | Path) -> dict:
     text = path.read_text(encoding="utf-8", errors="replace")
     if text.startswith("%YAML:"):
         text = text.split("\n", 1)[1] if "\n" in text else ""
+    text = text.replace("!!opencv-matrix", "")  # OpenCV's matrix tag: a plain {rows, cols, dt, data} mapping
     if _bracket_depth(text) > MAX_YAML_NESTING:  # PyYAML takes seconds to fail on thousands of levels
         raise InputFileError(path, f"not valid YAML: nested more than {MAX_YAML_NESTING} levels deep")
     try:
@@ -144,28 +156,33 @@ def sensor_T_BS(cfg: dict, path: Path) -> np.ndarray:
 
 
 def read_camera_yaml(path: Path) -> dict:
-    """cam0/cam1 sensor.yaml -> {"intrinsics": Intrinsics, "distortion" (4,), "T_BS", "distortion_model"}."""
+    """cam0/cam1 sensor.yaml -> {"intrinsics": Intrinsics, "distortion" (4,) or (5,), "T_BS",
+    "distortion_model" (as written), "lens": LensDistortion}."""
     cfg = read_sensor_yaml(path)
     model = cfg.get("camera_model", "pinhole")
     if model != "pinhole":
         raise InputFileError(path, f"camera_model {model!r} is not supported (pinhole only)")
     dist_model = cfg.get("distortion_model", "radial-tangential")
-    if dist_model not in ("radial-tangential", "radtan", "plumb_bob"):
-        raise InputFileError(path, f"distortion_model {dist_model!r} is not supported (radial-tangential only)")
+    if dist_model not in RADTAN_NAMES + EQUIDISTANT_NAMES:
+        raise InputFileError(path, f"distortion_model {dist_model!r} is not supported "
+                                   f"(radial-tangential or equidistant)")
+    fisheye = dist_model in EQUIDISTANT_NAMES
     fu, fv, cu, cv = _numbers(cfg, "intrinsics", 4, path)
     width, height = (int(v) for v in _numbers(cfg, "resolution", 2, path))
     if not (1 <= width <= MAX_IMAGE_SIDE and 1 <= height <= MAX_IMAGE_SIDE):
         raise InputFileError(path, f"resolution: {width}x{height} is not an image size (1..{MAX_IMAGE_SIDE} px a side)")
     coefficients = cfg.get("distortion_coefficients", [0.0, 0.0, 0.0, 0.0])
-    if not isinstance(coefficients, list) or len(coefficients) not in (4, 5):
-        raise InputFileError(path, f"distortion_coefficients: expected 4 numbers (k1 k2 p1 p2), got {coefficients!r}")
+    if not isinstance(coefficients, list) or len(coefficients) not in ((4,) if fisheye else (4, 5)):
+        raise InputFileError(path, f"distortion_coefficients: expected 4 numbers "
+                                   f"({'k1 k2 k3 k4' if fisheye else 'k1 k2 p1 p2'}), got {coefficients!r}")
     distortion = _numbers({"distortion_coefficients": coefficients}, "distortion_coefficients", len(coefficients), path)
     try:
         intrinsics = Intrinsics(fu, fv, cu, cv, width, height)
     except ValueError as exc:
         raise InputFileError(path, str(exc)) from None
+    lens = LensDistortion("equidistant" if fisheye else "radtan", tuple(distortion.tolist()))
     return {"intrinsics": intrinsics, "distortion": distortion, "T_BS": sensor_T_BS(cfg, path),
-            "distortion_model": dist_model}
+            "distortion_model": dist_model, "lens": lens}
 
 
 def _nanoseconds(field: str, path: Path, line_no: int) -> int:
@@ -243,11 +260,17 @@ def read_groundtruth_csv(path: Path) -> dict:
             "bias_gyro_rad_s": data[:, 10:13], "bias_accel_m_s2": data[:, 13:16]}
 
 
-def _undistorter(K: np.ndarray, distortion: np.ndarray, width: int, height: int, R: np.ndarray | None = None,
+def _undistorter(K: np.ndarray, lens: LensDistortion, width: int, height: int, R: np.ndarray | None = None,
                  new_K: np.ndarray | None = None) -> Undistorter:
-    """The resampling that undistorts (and, given R, rotates: rectifies) an image of K onto new_K
-    (default: K); its maps are built at the first image."""
-    return Undistorter(LensDistortion("radtan", tuple(distortion)), K, width, height, new_K, R)
+    """The resampling that undistorts (and, given R, rotates: rectifies) an image of K through
+    ``lens`` onto new_K (default: K); its maps are built at the first image."""
+    return Undistorter(lens, K, width, height, new_K, R)
+
+
+def _rectify_coefficients(cam: dict) -> np.ndarray:
+    """The coefficients handed to cv2.stereoRectify: its rotations R1, R2 depend on the extrinsic
+    alone, so a fisheye camera passes zeros (the radial-tangential ones are passed as they are)."""
+    return np.zeros(4) if cam["lens"].is_fisheye else cam["distortion"]
 
 
 def stereo_rectification(cam0: dict, cam1: dict, T_left_right: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -258,8 +281,8 @@ def stereo_rectification(cam0: dict, cam1: dict, T_left_right: np.ndarray) -> tu
     I = cam0["intrinsics"]
     T_right_left = invert_transform(T_left_right)  # OpenCV's (R, T): x_right = R x_left + T
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    R1, R2, *_ = cv2.stereoRectify(f64(I.K), f64(cam0["distortion"]), f64(cam1["intrinsics"].K),
-                                   f64(cam1["distortion"]), (I.width, I.height), f64(T_right_left[:3, :3]),
+    R1, R2, *_ = cv2.stereoRectify(f64(I.K), f64(_rectify_coefficients(cam0)), f64(cam1["intrinsics"].K),
+                                   f64(_rectify_coefficients(cam1)), (I.width, I.height), f64(T_right_left[:3, :3]),
                                    f64(T_right_left[:3, 3:4]), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
     T_rect0, T_rect1 = np.eye(4), np.eye(4)
     T_rect0[:3, :3], T_rect1[:3, :3] = R1, R2
@@ -295,7 +318,7 @@ class EurocSequence:
         self.timestamps_s = self.ns * 1e-9
         self.left_paths = [mav / "cam0" / "data" / name for name in names]
         I = self.intrinsics
-        self._left_maps = _undistorter(I.K, cam0["distortion"], I.width, I.height) if undistort else None
+        self._left_maps = _undistorter(I.K, cam0["lens"], I.width, I.height) if undistort else None
         self.meta = {"source": "euroc", "timestamps_ns": self.ns, "T_B_cam0": cam0["T_BS"],
                      "distortion": {"model": cam0["distortion_model"], "coefficients": cam0["distortion"].tolist(),
                                     "applied": "undistorted on load onto the same K" if undistort
@@ -327,8 +350,8 @@ class EurocSequence:
                 R1, R2, self.T_left_right = stereo_rectification(cam0, cam1, self.T_left_right)
                 T_rect_cam0[:3, :3] = R1
                 I = self.intrinsics
-                self._left_maps = _undistorter(I.K, cam0["distortion"], I.width, I.height, R1, I.K)
-                self._right_maps = _undistorter(J.K, cam1["distortion"], J.width, J.height, R2, I.K)
+                self._left_maps = _undistorter(I.K, cam0["lens"], I.width, I.height, R1, I.K)
+                self._right_maps = _undistorter(J.K, cam1["lens"], J.width, J.height, R2, I.K)
                 self.meta.update({"R_rect_cam0": R1, "R_rect_cam1": R2})
                 self.meta["distortion"]["applied"] = "undistorted and stereo-rectified on load onto cam0's K"
 

@@ -9,6 +9,10 @@ A sequence folder (``rgbd_dataset_freiburg1_xyz``) holds::
     groundtruth.txt      "timestamp tx ty tz qx qy qz qw": T_world_cam of the colour camera's
                          optical centre (OpenCV axes) in the motion-capture frame, ~100 Hz
     accelerometer.txt    "timestamp ax ay az" (m/s^2), the Kinect's accelerometer
+    calibration.yaml     optional (not in TUM's release; ``mvrope export --format tum`` writes it):
+                         the colour camera in ORB-SLAM3's settings format (OpenCV YAML),
+                         Camera.type "PinHole" (OpenCV k1 k2 p1 p2 [k3]) or "KannalaBrandt8"
+                         (fisheye k1 k2 k3 k4), Camera1.fx fy cx cy, Camera.width, Camera.height
 
 What the reader does with the source's quirks:
 - Frames are the colour/depth pairs matched one-to-one as TUM's associate.py does (nearest first,
@@ -20,10 +24,10 @@ What the reader does with the source's quirks:
 - The accelerometer has no gyroscope beside it and no known extrinsic to the camera, so it is not
   an :class:`ImuSamples` (which needs both): ``Sequence.imu`` stays None and the readings go to
   ``meta["accelerometer"]`` as recorded ({"timestamps_s", "accel_m_s2"}, Kinect axes).
-- Intrinsics: the ``intrinsics`` option, else TUM's published calibration of the freiburg1/2/3
-  colour camera picked by the folder name, else the ROS default TUM recommends (525, 319.5, 239.5).
-  Images stay as recorded (not undistorted); the calibration's distortion (OpenCV k1 k2 p1 p2 k3)
-  is in ``meta["distortion"]``.
+- Intrinsics: the ``intrinsics`` option, else the folder's calibration.yaml, else TUM's published
+  calibration of the freiburg1/2/3 colour camera picked by the folder name, else the ROS default
+  TUM recommends (525, 319.5, 239.5). Images stay as recorded (not undistorted); the calibration's
+  distortion (OpenCV k1 k2 p1 p2 k3, or calibration.yaml's model) is in ``meta["distortion"]``.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from mvrope.errors import ConfigError, InputFileError
+from mvrope.geometry.lens_distortion import LensDistortion
 from mvrope.io.readers._images import check_size, read_depth_u16, read_image, read_rgb8
 from mvrope.io.readers._timing import TUM_ASSOCIATE_MAX_DIFF_S, associate_one_to_one, interpolate_poses
 from mvrope.io.tum import read_tum
@@ -57,6 +62,11 @@ GT_MAX_GAP_S = 0.1
 """Largest gap between ground-truth samples to interpolate across (s); motion capture runs at 100 Hz."""
 GT_MAX_DIFF_S = TUM_ASSOCIATE_MAX_DIFF_S
 """Outside an interpolable gap, the nearest ground-truth sample within this (s) is used."""
+CALIBRATION_FILE = "calibration.yaml"
+"""The optional calibration beside rgb.txt, in ORB-SLAM3's settings format."""
+ORB_SLAM3_CAMERA_TYPES = {"PinHole": ("radtan", ("k1", "k2", "p1", "p2", "k3")),
+                          "KannalaBrandt8": ("equidistant", ("k1", "k2", "k3", "k4"))}
+"""ORB-SLAM3's Camera.type -> (the lens model, its coefficient keys in OpenCV's order)."""
 _SENSOR_NAME = re.compile(r"(?:freiburg|fr)([123])(?![0-9])", re.IGNORECASE)
 
 
@@ -124,10 +134,43 @@ def tum_calibration_for(folder_name: str) -> tuple[str, tuple[float, float, floa
     return "ros_default", ROS_DEFAULT, (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
+def read_tum_calibration(path: str | Path) -> tuple[Intrinsics, LensDistortion]:
+    """An ORB-SLAM3 settings file (its v1.0 keys Camera1.fx ..., or ORB-SLAM2's Camera.fx ...) ->
+    (intrinsics, lens); a missing coefficient is 0 (PinHole's k3 is optional there too)."""
+    from mvrope.io.readers.euroc import read_sensor_yaml  # the YAML reading with its guards
+
+    path = Path(path)
+    cfg = read_sensor_yaml(path)
+    kind = cfg.get("Camera.type", "PinHole")
+    if kind not in ORB_SLAM3_CAMERA_TYPES:
+        raise InputFileError(path, f"Camera.type {kind!r} is not supported ({', '.join(ORB_SLAM3_CAMERA_TYPES)})")
+    model, coefficient_keys = ORB_SLAM3_CAMERA_TYPES[kind]
+    prefix = "Camera1." if "Camera1.fx" in cfg else "Camera."
+
+    def number(key: str, default: float | None = None) -> float:
+        value = cfg.get(key, default)
+        try:
+            # float() also takes what YAML 1.1 leaves as strings, such as "1e-05"
+            out = float(value) if value is not None and not isinstance(value, bool) else None
+        except (TypeError, ValueError, OverflowError):
+            out = None
+        if out is None or not np.isfinite(out):
+            raise InputFileError(path, f"{key}: expected a number, got {value!r}"[:160])
+        return out
+
+    try:
+        intrinsics = Intrinsics(number(prefix + "fx"), number(prefix + "fy"), number(prefix + "cx"),
+                                number(prefix + "cy"), int(number("Camera.width")), int(number("Camera.height")))
+        lens = LensDistortion(model, tuple(number(prefix + k, 0.0) for k in coefficient_keys))
+    except ValueError as exc:
+        raise InputFileError(path, str(exc)) from None
+    return intrinsics, lens
+
+
 class TumRgbdSequence:
     """A TUM RGB-D sequence folder opened for reading; frames load lazily with :meth:`frame`.
 
-    intrinsics : override (else by folder name, see the module docstring); depth_factor : PNG
+    intrinsics : override (else calibration.yaml, else by folder name: the module docstring); depth_factor : PNG
     units per metre; max_diff_s : colour/depth association radius (s); gt_max_gap_s,
     gt_max_diff_s : ground-truth interpolation limits (s).
     """
@@ -158,7 +201,15 @@ class TumRgbdSequence:
 
         height, width = read_image(self.rgb_paths[0]).shape[:2]
         source, pinhole, distortion = tum_calibration_for(self.path.resolve().name)
-        if intrinsics is not None:
+        distortion_model = "radial-tangential (OpenCV k1 k2 p1 p2 k3)"
+        calibration = self.path / CALIBRATION_FILE
+        if intrinsics is None and calibration.is_file():
+            intrinsics, lens = read_tum_calibration(calibration)
+            if (intrinsics.width, intrinsics.height) != (width, height):
+                raise InputFileError(calibration, f"Camera.width x Camera.height {intrinsics.width}x"
+                                                  f"{intrinsics.height} differs from the images' {width}x{height}")
+            source, distortion, distortion_model = CALIBRATION_FILE, lens.coeffs, lens.model
+        elif intrinsics is not None:
             if (intrinsics.width, intrinsics.height) != (width, height):
                 raise InputFileError(self.rgb_paths[0], f"size {width}x{height} does not match the given "
                                                         f"intrinsics' {intrinsics.width}x{intrinsics.height}")
@@ -173,7 +224,7 @@ class TumRgbdSequence:
         self.meta = {"source": "tum", "intrinsics_source": source, "depth_factor": self.depth_factor,
                      "depth_timestamps_s": self.depth_timestamps_s,
                      "distortion": None if distortion is None else
-                     {"model": "radial-tangential (OpenCV k1 k2 p1 p2 k3)", "coefficients": list(distortion),
+                     {"model": distortion_model, "coefficients": list(distortion),
                       "applied": "no: images as recorded"}}
 
         self.T_world_cam = None
