@@ -148,7 +148,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         summary = generate_sequence(config, Path(tmp) / "seq")
-        size_mb = sum(p.stat().st_size for p in summary.out_dir.iterdir()) / 1e6
+        size_mb = sum(p.stat().st_size for p in summary.out_dir.rglob("*") if p.is_file()) / 1e6  # with obj_models/
     print(f"mvrope generate end to end (settle, render, ground truth, PNG, write): "
           f"{summary.frames_per_second:.1f} frames/s over {summary.n_frames} frames, {size_mb:.0f} MB")
 

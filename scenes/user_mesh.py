@@ -59,6 +59,13 @@ def rotation_file_to_canonical(up: str, front: str, forward: np.ndarray) -> np.n
     return target @ source.T
 
 
+def safe_model_name(text: str) -> str:
+    """``text`` as a model name: runs of characters other than letters, digits, ``_ . -`` become
+    one ``_``. Meta lines are split on single spaces (the NOCS loader's ``line.split(' ')``) and the
+    name is a file name under obj_models, so a mesh file "my mug.obj" must not give "my mug"."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text) or "user_mesh"
+
+
 def load_user_mesh(path, category: str, up: str = "+y", front: str = "+x",
                    model_name: str | None = None, decompose: bool = True) -> tuple[ObjectAsset, float]:
     """Read a mesh file as a canonical-frame asset; returns (asset, native box diagonal in file units).
@@ -67,6 +74,7 @@ def load_user_mesh(path, category: str, up: str = "+y", front: str = "+x",
     hole or a bowl's cavity stays open to physics; False: by the mesh's convex hull.
 
     A multi-mesh file (a GLB or OBJ scene) is flattened into one mesh with its node transforms.
+    ``model_name`` (default: the file's stem) passes through :func:`safe_model_name`.
     Raises ConfigError for an unknown category or bad axes, InputFileError for a missing,
     unreadable or empty file.
     """
@@ -84,7 +92,7 @@ def load_user_mesh(path, category: str, up: str = "+y", front: str = "+x",
     mesh.apply_transform(T)
     parts, decomposed = _collision_parts(mesh, path, decompose)
     region = _mug_handle_region(mesh) if category == "mug" else None
-    name = model_name or (re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem) or "user_mesh")
+    name = safe_model_name(model_name or path.stem)
     params = {"user_mesh": True, "native_diagonal": native_diagonal, "faces": int(len(mesh.faces)),
               "convex_decomposition": decomposed}
     return ObjectAsset(category, name, mesh, parts, region, params), native_diagonal

@@ -22,7 +22,8 @@ import mvrope
 from mvrope.errors import ConfigError
 from mvrope.geometry.transforms import invert_transform
 from mvrope.io.imu_csv import format_imu_csv
-from mvrope.io.sequence_folder import (DEPTH_SCALE, SCHEMA, FrameRecord, SequenceWriter,
+from mvrope.io.nocs_models import camera_model_files, real_model_files
+from mvrope.io.sequence_folder import (DEPTH_SCALE, MODEL_SUBSET, SCHEMA, FrameRecord, SequenceWriter,
                                        depth_to_png_mm, frame_stem)
 from mvrope.types import BACKGROUND_ID, CATEGORY_IDS, SYMMETRIC_CATEGORIES, Intrinsics
 from scenes.build import build_scene
@@ -89,10 +90,36 @@ def prepare_scene(config: SceneConfig) -> SettledScene:
                         trajectory.T_world_cam(times).reshape(-1, 4, 4))
 
 
+def scene_meta_lines(scene: Scene) -> tuple[str, ...]:
+    """Every frame's meta lines: "<inst_id> <class_id> <model_name>" for every instance of the
+    scene, ids 1..n in order, in view or not. The NOCS loader takes instance i's box from line
+    i - 1 (hughw19/NOCS_CVPR2019 dataset.py, process_data) and drops the ids not in the mask.
+    Distractors have no instance id (255 in the mask), so no line and no class 0."""
+    objects = sorted(scene.objects, key=lambda o: o.inst_id)
+    if [o.inst_id for o in objects] != list(range(1, len(objects) + 1)):
+        raise ValueError(f"instance ids must be 1..n, got {[o.inst_id for o in objects]}")
+    return tuple(f"{o.inst_id} {CATEGORY_IDS[o.asset.category]} {o.asset.model_name}" for o in objects)
+
+
+def scene_model_files(scene: Scene) -> dict[str, bytes]:
+    """{path in the sequence folder: bytes} of every instance's model in the NOCS release's
+    layout (:mod:`mvrope.io.nocs_models`, subset MODEL_SUBSET): the REAL files its meta lines
+    name (metric extents and mesh) and the CAMERA-style folder (bbox.txt, model.obj: NOCS frame)."""
+    files: dict[str, bytes] = {}
+    for obj in scene.objects:
+        for name, data in {**camera_model_files(obj.asset, MODEL_SUBSET),
+                           **real_model_files(obj.asset, MODEL_SUBSET, obj.scale_m)}.items():
+            if files.setdefault(name, data) != data:
+                log.warning("%s: instances share the model name %r at different sizes; the file is "
+                            "the first one's", name, obj.asset.model_name)
+    return files
+
+
 def frame_ground_truth(settled: SettledScene, rendered: RenderedFrame, T_world_cam: np.ndarray,
                        handle_min_pixels: int, rng: np.random.Generator) -> tuple[np.ndarray, tuple[str, ...], dict]:
-    """(coord image, meta lines, gt dict) of one rendered frame; instances = those in the mask.
-    ``rng`` draws the coord image's rounding dither."""
+    """(coord image, meta lines, gt dict) of one rendered frame: meta lines of every instance of
+    the scene (:func:`scene_meta_lines`); gt of the instances in the mask. ``rng`` draws the coord
+    image's rounding dither."""
     return view_ground_truth(settled.scene, settled.physics.T_world_obj, settled.intrinsics.K, rendered,
                              T_world_cam, handle_min_pixels, rng)
 
@@ -109,10 +136,9 @@ def view_ground_truth(scene: Scene, T_world_obj: dict[int, np.ndarray], K: np.nd
     pixels = object_pixels_canonical(rendered.depth_m, rendered.inst_ids, K,
                                      T_cam_obj, {i: o.scale_m for i, o in objects.items()}, rays)
     visible = pixels.visible_ids()  # every rendered surface has depth, so these are the mask's ids
-    meta, class_ids, RTs, scales, handles = [], [], [], [], []
+    class_ids, RTs, scales, handles = [], [], [], []
     for i in visible:
         obj = objects[i]
-        meta.append(f"{i} {CATEGORY_IDS[obj.asset.category]} {obj.asset.model_name}")
         class_ids.append(CATEGORY_IDS[obj.asset.category])
         sRT = T_cam_obj[i].copy()
         sRT[:3, :3] *= obj.scale_m
@@ -130,7 +156,7 @@ def view_ground_truth(scene: Scene, T_world_obj: dict[int, np.ndarray], K: np.nd
         "gt_handle_visibility": np.asarray(handles, dtype=np.int32),
         "inst_ids": np.asarray(visible, dtype=np.int32),
     }
-    return coord_image(pixels, *rendered.depth_m.shape, rng), tuple(meta), gt
+    return coord_image(pixels, *rendered.depth_m.shape, rng), scene_meta_lines(scene), gt
 
 
 def objects_json(settled: SettledScene) -> list[dict]:
@@ -234,7 +260,8 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                     right_rgb=right_out))
             if progress is not None:
                 progress(index + 1, base.frames)
-        finals = [_finish(writer, config, rig, settled, exposure.gains)
+        models = scene_model_files(settled.scene)
+        finals = [_finish(writer, config, rig, settled, exposure.gains, models)
                   for config, rig, writer, exposure in zip(configs, rigs, writers, exposures)]
         render_s = sum(source.render_s for source in sources.values())
     total_s = time.perf_counter() - start
@@ -379,8 +406,9 @@ def _shutter_entry(rig: SensorRig, height: int) -> dict:
 
 
 def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled: SettledScene,
-            exposure_gains: list[float] | None = None) -> Path:
-    """sequence.json, IMU files and the rest of the sequence-level files; commits the folder."""
+            exposure_gains: list[float] | None = None, models: dict[str, bytes] | None = None) -> Path:
+    """sequence.json, IMU files, the object models (:func:`scene_model_files`) and the rest of the
+    sequence-level files; commits the folder."""
     imu = rig.simulate_imu(settled.trajectory, float(settled.timestamps_s[-1]), config.seed) if rig.imu else None
     timestamps = reported_timestamps(settled.timestamps_s, rig.camera.params, sensor_rng(config.seed, "camera_clock"))
     lens_entry = {} if rig.camera.lens is None else rig.camera.lens.to_dict()  # the lens beside K (none: pinhole)
@@ -401,7 +429,7 @@ def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled
         "physics": {"settled": settled.physics.settled, "sim_time_s": settled.physics.sim_time_s,
                     "max_penetration_m": settled.physics.max_penetration_m},
     }
-    extra_files = {}
+    extra_files = dict(scene_model_files(settled.scene) if models is None else models)
     if rig.T_left_right is not None:
         sequence["T_left_right"] = rig.T_left_right.tolist()
     if imu is not None:

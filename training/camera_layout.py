@@ -7,15 +7,15 @@ writes), laid out as the NOCS CAMERA release so that the NOCS authors' loader re
 
 meta.txt has one line per instance of the scene, ids 1..n in order: "<inst_id> <class_id> <synset>
 <model_name>"; the loader takes instance i's scale from line i - 1's bbox.txt (max - min corner).
+The model files and the synset ids: :mod:`mvrope.io.nocs_models` (shared with the sequence writer).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from mvrope.io.atomic import write_bytes_atomic
+from mvrope.io.nocs_models import NOCS_SYNSETS, bbox_text, camera_model_dir, obj_text
 from scenes.asset import ObjectAsset
 
 SCHEMA = "mvrope-camera-dataset/1"
@@ -23,10 +23,6 @@ SPLITS = ("train", "val", "test")
 VIEW_FILES = ("color.png", "coord.png", "mask.png", "depth.png", "meta.txt", "gt.pkl")
 MAX_VIEWS_PER_SCENE = 10
 """The NOCS loader reads views 0000..0009 of every scene folder (load_camera_scenes)."""
-
-NOCS_SYNSETS = {"bottle": "02876657", "bowl": "02880940", "camera": "02942699", "can": "02946921",
-                "laptop": "03642806", "mug": "03797390"}
-"""ShapeNet synset ids of the NOCS categories (as in the NOCS CAMERA release's obj_models)."""
 
 
 def scene_dir(root: Path, split: str, index: int) -> Path:
@@ -49,27 +45,12 @@ def meta_line(inst_id: int, class_id: int, category: str, model_name: str) -> st
 
 
 def model_dir(root: Path, split: str, category: str, model_name: str) -> Path:
-    return Path(root) / "obj_models" / split / NOCS_SYNSETS[category] / model_name
-
-
-def bbox_text(asset: ObjectAsset) -> str:
-    """bbox.txt: the canonical box's max corner, then its min corner (rows of x y z)."""
-    lo, hi = asset.mesh.bounds
-    return "".join(" ".join(f"{c:.9f}" for c in row) + "\n" for row in (hi, lo))
-
-
-def obj_text(asset: ObjectAsset) -> str:
-    """The asset's mesh as Wavefront OBJ in the canonical (NOCS) frame: box diagonal 1, centred."""
-    v = np.asarray(asset.mesh.vertices)
-    f = np.asarray(asset.mesh.faces) + 1
-    lines = [f"# {asset.model_name}: {asset.category}, NOCS canonical frame (y up, box diagonal 1)\n"]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in v.tolist()]
-    lines += [f"f {a} {b} {c}\n" for a, b, c in f.tolist()]
-    return "".join(lines)
+    return Path(root) / camera_model_dir(split, category, model_name)
 
 
 def write_model(root: Path, split: str, asset: ObjectAsset) -> None:
-    """bbox.txt and model.obj of ``asset`` (each written atomically, skipped when present)."""
+    """bbox.txt and model.obj of ``asset`` (each written atomically, skipped when present: pool
+    models recur across scenes, so the mesh is formatted once)."""
     folder = model_dir(root, split, asset.category, asset.model_name)
     if not (folder / "bbox.txt").is_file():
         write_bytes_atomic(folder / "bbox.txt", bbox_text(asset).encode())

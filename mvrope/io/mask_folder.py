@@ -34,7 +34,9 @@ class MaskFolder:
             self.load(0, shape)
 
     def load(self, index: int, shape: tuple[int, int]) -> tuple[np.ndarray, list[tuple[int, int]]]:
-        """(mask (H, W) uint8, [(inst_id, class_id)]) of frame ``index``; ``shape`` (H, W) is the frame's."""
+        """(mask (H, W) uint8, [(inst_id, class_id)]) of frame ``index``; ``shape`` (H, W) is the frame's.
+        The labels are the meta lines whose id is in the mask: a meta file may list every instance
+        of the scene, in view or not, as the sequence folders' do (the NOCS loader's rule)."""
         stem = self.path / frame_stem(index)
         mask = read_mask_png(Path(f"{stem}_mask.png"))
         if mask.shape != tuple(shape):
@@ -44,4 +46,5 @@ class MaskFolder:
         for inst_id, class_id in labels:
             if not 1 <= class_id <= len(CATEGORIES):
                 raise InputFileError(f"{stem}_meta.txt", f"class id {class_id} is not a NOCS class")
-        return mask, labels
+        present = set(np.unique(mask).tolist())
+        return mask, [(inst_id, class_id) for inst_id, class_id in labels if inst_id in present]

@@ -1,8 +1,16 @@
 """The project's sequence folder (../shared/CONTRACT.md, "A sequence on disk"): write and read.
 
 Per-frame files follow the NOCS CAMERA/REAL layout (``0000_color.png`` ...), so NOCS-format
-loaders read them unchanged. Writing goes through :class:`mvrope.io.atomic.AtomicDirectory`
-and a small thread pool (PNG encoding releases the GIL), so a sequence appears whole or not at all.
+loaders read them unchanged: as the NOCS authors' loader (hughw19/NOCS_CVPR2019 ``dataset.py``)
+takes instance i's box from meta line i - 1, every ``NNNN_meta.txt`` lists every instance of the
+scene, ids 1..n in order, in view or not ("<inst_id> <class_id> <model_name>", the REAL form), and
+the folder carries the models it names (:mod:`mvrope.io.nocs_models`, subset :data:`MODEL_SUBSET`):
+``obj_models/real_test/<model>.{txt,obj}`` (metric extents and mesh) and
+``obj_models/test/<synset>/<model>/{bbox.txt,model.obj}`` (NOCS frame). The frame's instances are
+those in its mask; ``_gt.pkl`` lists those only, in increasing id order.
+
+Writing goes through :class:`mvrope.io.atomic.AtomicDirectory` and a small thread pool (PNG
+encoding releases the GIL), so a sequence appears whole or not at all.
 """
 
 from __future__ import annotations
@@ -35,6 +43,10 @@ PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRIT
 (level 3, adaptive filters: ~100 ms for the four images of a 640x480 frame, against ~19 ms) for
 files about 10 % larger."""
 MAX_PENDING_FRAMES = 6
+MODEL_SUBSET = "test"
+"""The NOCS loader's subset a sequence's models are filed under (obj_models/real_test/...): a
+sequence is a REAL275-style test scene, read with ``NOCSDataset(..., "test")`` from a folder
+``DIR/test/SEQ`` with ``OBJ_MODEL_DIR = SEQ/obj_models``."""
 
 
 def frame_stem(index: int) -> str:
@@ -63,8 +75,9 @@ class FrameRecord:
     """What the writer stores for one frame (all arrays in the contract's on-disk form).
 
     color_rgb (H, W, 3) uint8; depth_mm, depth_gt_mm (H, W) uint16; mask (H, W) uint8;
-    coord_rgb (H, W, 3) uint8 NOCS image; meta_lines ("<inst_id> <class_id> <model_name>");
-    gt: the frame's ground-truth dict in the official NOCS results format; right_rgb optional.
+    coord_rgb (H, W, 3) uint8 NOCS image; meta_lines ("<inst_id> <class_id> <model_name>", one per
+    instance of the scene, ids 1..n in order); gt: the frame's ground-truth dict in the official
+    NOCS results format (the instances in the mask); right_rgb optional.
     """
 
     color_rgb: np.ndarray
@@ -94,8 +107,12 @@ class SequenceWriter:
         return self._dir.final
 
     def _write(self, name: str, data: bytes) -> None:
+        """``name``: a path relative to the folder ("obj_models/real_test/x.txt" makes its folders)."""
+        path = self._dir.path / name
         try:
-            (self._dir.path / name).write_bytes(data)
+            if "/" in name:
+                path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
         except OSError as exc:  # ENOSPC, EACCES, EROFS ...: the one-line error, the folder removed on exit
             raise write_failure(self.out_dir, exc, name) from None
 
@@ -122,7 +139,8 @@ class SequenceWriter:
 
     def finish(self, sequence_json: dict, timestamps_s: np.ndarray, T_world_cam: np.ndarray,
                objects: list[dict], extra_files: dict[str, bytes] | None = None) -> Path:
-        """Write the sequence-level files and commit the folder. Returns its final path."""
+        """Write the sequence-level files (``extra_files``: {path relative to the folder: bytes}, e.g.
+        the object models) and commit the folder. Returns its final path."""
         self._drain(keep=0)
         self._write("sequence.json", (json.dumps(sequence_json, indent=2) + "\n").encode())
         try:
@@ -398,6 +416,7 @@ class SequenceFolder:
                                                  f"the colour image")
             if self._undistorter is not None:
                 coord = self._undistorter.nearest(coord)
+        recorded_mask = optional.get("mask")  # before undistortion: the ids as written
         if self._undistorter is not None:
             self._undistort(optional)
             color = self._undistorter.color(color)
@@ -405,7 +424,7 @@ class SequenceFolder:
             optional["nocs"] = coord_png_to_nocs(coord, optional["mask"] != BACKGROUND_ID).astype(np.float32)
         if "mask" not in want:
             optional.pop("mask", None)
-        instances = self._instances(stem) if "instances" in want else ()
+        instances = self._instances(stem, recorded_mask) if "instances" in want else ()
         T = self.T_world_cam[index] if self.T_world_cam is not None and "T_world_cam" in want else None
         return Frame(index=index, timestamp_s=float(self.timestamps_s[index]), color_rgb=color,
                      T_world_cam=T, instances=instances, **optional)
@@ -421,7 +440,12 @@ class SequenceFolder:
         if "right_rgb" in images:
             images["right_rgb"] = u.color(images["right_rgb"])
 
-    def _instances(self, stem: Path) -> tuple[FrameInstance, ...]:
+    def _instances(self, stem: Path, mask: np.ndarray | None) -> tuple[FrameInstance, ...]:
+        """The frame's instances: its meta lines of a NOCS class (1..6) whose id is in view, in
+        the meta file's order. In view: listed in ``_gt.pkl``'s inst_ids (the generator's: the ids
+        of the mask as written), else present in the frame's ``mask`` as recorded (read here when
+        not given), else every line (no mask). Folders written before meta files listed every
+        instance of the scene read as they did."""
         meta_path = Path(f"{stem}_meta.txt")
         if not meta_path.is_file():
             return ()
@@ -432,8 +456,16 @@ class SequenceFolder:
         if gt is not None and "inst_ids" in gt:
             for k, inst_id in enumerate(np.asarray(gt["inst_ids"]).tolist()):
                 by_id[int(inst_id)] = k
+            in_view = set(by_id)
+        else:
+            mask_path = Path(f"{stem}_mask.png")
+            if mask is None and mask_path.is_file():
+                mask = read_mask_png(mask_path)
+            in_view = None if mask is None else set(np.unique(mask).tolist())
         out = []
         for inst_id, class_id, model_name in rows:
+            if class_id == 0 or (in_view is not None and inst_id not in in_view):
+                continue  # a NOCS distractor line, or an instance out of view
             k = by_id.get(inst_id)
             out.append(FrameInstance(
                 inst_id=inst_id, class_id=class_id, model_name=model_name,

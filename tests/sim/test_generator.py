@@ -225,7 +225,8 @@ def test_same_seed_same_bytes_and_another_seed_differs(scene_file, tmp_path):
     config = load_scene_config(scene_file).replace(frames=2)
 
     def digest(path):
-        return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(path.iterdir())}
+        return {p.relative_to(path).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(path.rglob("*")) if p.is_file()}  # with the models under obj_models/
 
     a = digest(generate_sequence(config, tmp_path / "a").out_dir)
     b = digest(generate_sequence(config, tmp_path / "b").out_dir)
