@@ -35,6 +35,16 @@ class AssetPool:
     def model_name(self, category: str, k: int) -> str:
         return f"{category}_{self.prefix}{k:05d}"
 
+    def model_index(self, category: str, model_name: str) -> int:
+        """The k of ``model_name`` (the inverse of :meth:`model_name`); ValueError for a name this
+        pool does not give."""
+        digits = model_name.removeprefix(f"{category}_{self.prefix}")
+        k = int(digits) if digits.isdigit() else -1
+        if not 0 <= k < self.models_per_category or self.model_name(category, k) != model_name:
+            raise ValueError(f"{model_name!r} is not a {category} model of this pool "
+                             f"({self.model_name(category, 0)}..{self.model_name(category, self.models_per_category - 1)})")
+        return k
+
     def scale_m(self, category: str, k: int) -> float:
         """Model ``k``'s metric box diagonal (m): one real-world size per model, drawn from its own
         stream (``scenes.categories.sample_metric_scale``), so that a model's collision hulls are

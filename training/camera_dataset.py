@@ -17,6 +17,11 @@ randomised: ``scenes.domain_randomization`` and ``sim.view_sampling``.
 - Workers: a process pool or Ray (:mod:`sim.datasets.runner`).
 - Reproducible: every file is a function of the arguments alone (same seed, same bytes), whatever
   the number of worker processes.
+- Formats (``fmt``): the NOCS layout alone, or also a COCO or a BOP copy
+  (:mod:`training.camera_formats`): each shard writes its part beside its scene folders, in its
+  record; the COCO files and models_info.json are merged once every shard is complete. BOP model
+  files are shared by the shards that use them: each writes them again (the same bytes, atomically)
+  and lists them in its record.
 """
 
 from __future__ import annotations
@@ -35,9 +40,11 @@ import mvrope
 from mvrope.errors import ConfigError
 from mvrope.io.sequence_folder import DEPTH_SCALE
 from mvrope.types import CATEGORY_IDS
+from sim.datasets import bop, coco
 from sim.datasets.runner import ShardOutcome, check_ray, run_shards
 from sim.datasets.shards import (Shard, clear_shard, plan_shards, prepare_manifest, read_record, shard_problem,
                                  write_record)
+from training.camera_formats import MAX_BOP_MODELS_PER_CATEGORY, coco_scene_part, write_bop_scene
 from training.camera_layout import MAX_VIEWS_PER_SCENE, NOCS_SYNSETS, SCHEMA, SPLITS, scene_complete, scene_dir
 from training.camera_scene import SETTLE, SceneJob, SceneTimings, WorkerState, make_scene_folder
 
@@ -45,6 +52,8 @@ log = logging.getLogger(__name__)
 
 ProgressCallback = Callable[[int, int], None]
 DEFAULT_SPLIT_FRACTIONS = (0.9, 0.05, 0.05)
+FORMATS: tuple[str, ...] = ("nocs", "coco", "bop")
+"""What ``--format`` writes: the NOCS layout only (nocs), or also COCO instance annotations or a BOP copy."""
 DEFAULT_SHARD_SIZE = 10
 """Scene folders per shard (100 images at 10 views)."""
 DEFAULT_MODELS_PER_CATEGORY = (200, 20, 20)
@@ -86,7 +95,7 @@ class CameraDatasetSummary:
                 f"(last poses used)")
 
 
-def _check_arguments(n_images, views_per_scene, split_fractions, models_per_category, width, height):
+def _check_arguments(n_images, views_per_scene, split_fractions, models_per_category, width, height, fmt):
     if isinstance(n_images, bool) or not isinstance(n_images, int) or n_images < 1:
         raise ConfigError(f"--images must be a positive number of images, got {n_images!r}")
     if not 1 <= views_per_scene <= MAX_VIEWS_PER_SCENE:
@@ -100,12 +109,19 @@ def _check_arguments(n_images, views_per_scene, split_fractions, models_per_cate
         raise ConfigError(f"models per category: need three counts >= 1, got {models_per_category}")
     if not (16 <= width <= 4096 and 16 <= height <= 4096):
         raise ConfigError(f"image size must be 16..4096 px, got {width}x{height}")
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    if fmt == "bop" and max(models_per_category) > MAX_BOP_MODELS_PER_CATEGORY:
+        raise ConfigError(f"--format bop: object ids hold at most {MAX_BOP_MODELS_PER_CATEGORY} pool models per "
+                          f"category, got {max(models_per_category)}")
 
 
 def _manifest(seed, n_scenes_by_split, views, width, height, fractions, models, randomization, view_randomization,
-              backgrounds, shard_size) -> dict:
+              backgrounds, shard_size, fmt) -> dict:
     from training.backgrounds import describe_backgrounds
 
+    # "format" only beside the NOCS layout, so that data sets made before formats resume
+    formats = {} if fmt == "nocs" else {"format": fmt}
     return {
         "shard_size": shard_size,
         "schema": SCHEMA,
@@ -121,6 +137,7 @@ def _manifest(seed, n_scenes_by_split, views, width, height, fractions, models, 
         "depth_scale": DEPTH_SCALE,
         "randomization": {"scene": randomization.to_dict(), "view": view_randomization.to_dict(),
                           "settle": dict(SETTLE), "backgrounds": describe_backgrounds(backgrounds)},
+        **formats,
     }
 
 
@@ -133,6 +150,9 @@ def _prepare_output(out_dir: Path, manifest: dict) -> bool:
         if folder.is_dir():
             for stale in folder.glob(".*.partial"):  # left by an interrupted run
                 shutil.rmtree(stale, ignore_errors=True)
+    for folder in (out_dir / "coco", out_dir / "bop" / "models"):  # shared files: no shard clears them
+        for stale in folder.glob(".*.partial") if folder.is_dir() else ():
+            stale.unlink(missing_ok=True)
     return legacy
 
 
@@ -147,6 +167,7 @@ class CameraShardTask:
     root: str
     shard: Shard
     jobs: tuple[SceneJob, ...]
+    fmt: str = "nocs"
 
     @property
     def shard_index(self) -> int:
@@ -158,12 +179,31 @@ class CameraShardTask:
 
     def run(self, state: dict) -> ShardOutcome:
         worker = state.setdefault("camera", WorkerState())
+        root = Path(self.root)
         folders = [_folder(job) for job in self.jobs]
-        clear_shard(Path(self.root), self.shard, folders)
+        extra = [] if self.fmt == "nocs" else [*(coco.fragment_path(self.shard.index, s) for s in SPLITS),
+                                               bop.info_fragment_path(self.shard.index),
+                                               *(bop.scene_folder(job.index, job.split) for job in self.jobs)]
+        clear_shard(root, self.shard, [*folders, *extra])
         timings = SceneTimings()
-        for job in self.jobs:
-            timings.add(make_scene_folder(job, worker))
-        write_record(Path(self.root), self.shard, folders)
+        recorded, coco_parts, bop_infos = list(folders), {}, {}
+        for number, job in zip(self.shard.items, self.jobs):  # number: the scene folder's in the data set
+            made, views = make_scene_folder(job, worker)
+            t0 = time.perf_counter()
+            if self.fmt == "coco":
+                coco_parts.setdefault(job.split, []).append(coco_scene_part(root, job.split, job.index, number,
+                                                                            job.views))
+            if self.fmt == "bop":
+                written, infos = write_bop_scene(root, job.split, job.index, views, worker.pool(job))
+                recorded += written
+                bop_infos.update(infos)
+            made.write += time.perf_counter() - t0
+            timings.add(made)
+        for split, parts in coco_parts.items():
+            recorded.append(coco.write_fragment(root, self.shard.index, parts, split))
+        if self.fmt == "bop":
+            recorded.append(bop.write_info_fragment(root, self.shard.index, bop_infos))
+        write_record(root, self.shard, list(dict.fromkeys(recorded)))  # a model recurs: listed once
         return ShardOutcome(self.shard.index, self.units, {}, asdict(timings))
 
 
@@ -182,7 +222,7 @@ def make_camera_dataset(out_dir: str | Path, n_images: int, seed: int = 0, backg
                         models_per_category: tuple[int, int, int] = DEFAULT_MODELS_PER_CATEGORY,
                         width: int = 640, height: int = 480, randomization=None, view_randomization=None,
                         workers: int | None = None, ray_address: str | None = None,
-                        shard_size: int = DEFAULT_SHARD_SIZE,
+                        shard_size: int = DEFAULT_SHARD_SIZE, fmt: str = "nocs",
                         progress: ProgressCallback | None = None) -> CameraDatasetSummary:
     """Make (or resume) the CAMERA-style data set of ``n_images`` images (rounded up to whole scenes
     of ``views_per_scene`` views) at ``out_dir``; see the module docstring.
@@ -192,13 +232,16 @@ def make_camera_dataset(out_dir: str | Path, n_images: int, seed: int = 0, backg
     workers : processes making shards (default: the CPU count, at most 2; 1 = this process)
     ray_address : make the shards on Ray instead ("auto": a local instance)
     shard_size : scene folders per shard
+    fmt : one of FORMATS: "nocs" (the NOCS layout), "coco" (also ``coco/instances_<split>.json``) or
+    "bop" (also ``bop/``: models, a BOP folder per split; :mod:`training.camera_formats`)
     progress : called with (images done, images in total) after each shard
     """
     from scenes.domain_randomization import DomainRandomization
     from sim.view_sampling import ViewRandomization
     from training.backgrounds import list_background_images
 
-    _check_arguments(n_images, views_per_scene, tuple(split_fractions), tuple(models_per_category), width, height)
+    _check_arguments(n_images, views_per_scene, tuple(split_fractions), tuple(models_per_category), width, height,
+                     fmt)
     if seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
     if shard_size < 1:
@@ -211,7 +254,8 @@ def make_camera_dataset(out_dir: str | Path, n_images: int, seed: int = 0, backg
     out_dir = Path(out_dir)
     n_scenes = split_scene_counts(math.ceil(n_images / views_per_scene), tuple(split_fractions))
     manifest = _manifest(seed, n_scenes, views_per_scene, width, height, tuple(split_fractions),
-                         tuple(models_per_category), randomization, view_randomization, backgrounds, shard_size)
+                         tuple(models_per_category), randomization, view_randomization, backgrounds, shard_size,
+                         fmt)
     legacy = _prepare_output(out_dir, manifest)
 
     jobs = []
@@ -234,7 +278,7 @@ def make_camera_dataset(out_dir: str | Path, n_images: int, seed: int = 0, backg
             continue
         if problem != "no record":
             log.warning("shard %d is made again: %s", shard.index, problem)
-        tasks.append(CameraShardTask(str(out_dir), shard, tuple(shard_jobs)))
+        tasks.append(CameraShardTask(str(out_dir), shard, tuple(shard_jobs), fmt))
     total_images = len(jobs) * views_per_scene
     workers = min(2, os.cpu_count() or 1) if workers is None else workers
     start = time.perf_counter()
@@ -242,6 +286,19 @@ def make_camera_dataset(out_dir: str | Path, n_images: int, seed: int = 0, backg
     timings = SceneTimings()
     for outcome in outcomes:
         timings.add(SceneTimings(**outcome.timings))
+    _merge_formats(out_dir, fmt, jobs, shard_size, seed)  # every shard is complete here (a failed one raised)
     total_s = time.perf_counter() - start
     return CameraDatasetSummary(out_dir=out_dir, scenes=n_scenes, images_made=timings.images,
                                 scenes_skipped=skipped, total_s=total_s, timings=timings)
+
+
+def _merge_formats(out_dir: Path, fmt: str, jobs: list[SceneJob], shard_size: int, seed: int) -> None:
+    """The COCO file of each split, or models_info.json, from every shard's part (in shard order)."""
+    shards = plan_shards(len(jobs), shard_size)
+    if fmt == "coco":
+        for split in SPLITS:  # every split's file, an empty one for a split of no scenes
+            parts = [s.index for s in shards if any(jobs[i].split == split for i in s.items)]
+            coco.merge_fragments(out_dir, parts, {"description": f"mvrope-sim camera {split}, seed {seed}",
+                                                  "version": mvrope.__version__}, split)
+    if fmt == "bop":
+        bop.merge_models_info(out_dir, [s.index for s in shards])

@@ -82,6 +82,27 @@ class SceneTimings:
             setattr(self, name, getattr(self, name) + getattr(other, name))
 
 
+@dataclass(frozen=True)
+class SceneViews:
+    """What a scene folder's files were made from, for the copies in other formats
+    (:mod:`training.camera_formats`).
+
+    scene : scenes.scene.Scene, its objects with their assets and metric scales
+    T_world_obj : inst_id -> (4, 4) float64 settled pose of the object's canonical frame (m)
+    T_world_cam : per view, (4, 4) float64 camera pose (m, OpenCV axes)
+    K : per view, (3, 3) float64 pinhole intrinsics (px), as in the view's _gt.pkl
+    """
+
+    scene: object
+    T_world_obj: dict
+    T_world_cam: tuple
+    K: tuple
+
+    def __post_init__(self):
+        if len(self.T_world_cam) != len(self.K):
+            raise ValueError(f"{len(self.T_world_cam)} camera poses for {len(self.K)} intrinsics")
+
+
 @dataclass
 class WorkerState:
     """What a process keeps between scenes: asset pools and one GL context."""
@@ -128,8 +149,9 @@ def _good_view(inst_ids: np.ndarray) -> bool:
     return counts[BACKGROUND_ID] > 0 and counts[:BACKGROUND_ID].max() >= MIN_OBJECT_PIXELS
 
 
-def make_scene_folder(job: SceneJob, state: WorkerState) -> SceneTimings:
-    """Write scene ``job.index`` of ``job.split`` (see the module docstring)."""
+def make_scene_folder(job: SceneJob, state: WorkerState) -> tuple[SceneTimings, SceneViews]:
+    """Write scene ``job.index`` of ``job.split`` (see the module docstring); its timings, and the
+    scene and cameras its views show."""
     from scenes.domain_randomization import build_randomized_scene
     from sim.generator import view_ground_truth
     from sim.physics import SettleConfig, settle
@@ -157,7 +179,7 @@ def make_scene_folder(job: SceneJob, state: WorkerState) -> SceneTimings:
     nominal = Intrinsics(focal, focal, (job.width - 1) / 2, (job.height - 1) / 2, job.width, job.height)
     with AtomicDirectory(scene_dir(root, job.split, job.index), overwrite=True) as folder, \
             ThreadPoolExecutor(max_workers=2, thread_name_prefix="camera-writer") as pool:
-        pending = []
+        pending, poses, Ks = [], [], []
         t_render = time.perf_counter()
         renderer = SceneRenderer(scene, physics.T_world_obj, physics.T_world_distractor, nominal,
                                  floor_rng=job.stream(_FLOOR_STREAM),
@@ -181,6 +203,8 @@ def make_scene_folder(job: SceneJob, state: WorkerState) -> SceneTimings:
                                                  HANDLE_MIN_PIXELS, job.stream(_DITHER_STREAM, v))
                 gt["image_path"] = f"{job.split}/{job.index:05d}/{view_stem(v)}"
                 gt["K"] = intrinsics.K
+                poses.append(T_world_cam)
+                Ks.append(intrinsics.K)
                 depth_mm = depth_to_png_mm(rendered.depth_m)
                 t_write = time.perf_counter()
                 stem = folder.path / view_stem(v)
@@ -201,7 +225,7 @@ def make_scene_folder(job: SceneJob, state: WorkerState) -> SceneTimings:
         folder.commit()
         timings.write += time.perf_counter() - t_write
     timings.images = job.views
-    return timings
+    return timings, SceneViews(scene, dict(physics.T_world_obj), tuple(poses), tuple(Ks))
 
 
 def _write_png(path: Path, image: np.ndarray) -> None:

@@ -35,10 +35,11 @@ def register(sub) -> None:
     make.add_argument("--ray", metavar="ADDRESS|auto",
                       help="make the shards on a Ray cluster at ADDRESS, or on a local one (auto); "
                            "needs the optional extra: pip install '.[ray]'")
-    make.add_argument("--format", default="nocs", choices=("nocs", "coco", "bop"),
-                      help="sequences: what goes beside the sequence folders: nothing (nocs), COCO instance "
-                           "annotations (coco/instances.json, RLE masks) or a BOP copy (bop/: models in mm, "
-                           "scene_gt, scene_gt_info, scene_camera, mask, mask_visib) (default: nocs)")
+    make.add_argument("--format", default="nocs", metavar="nocs|coco|bop",
+                      help="what goes beside the data set's folders: nothing (nocs), COCO instance annotations "
+                           "(RLE masks; sequences: coco/instances.json, camera: coco/instances_<split>.json) or a "
+                           "BOP copy (bop/: models in mm, per split scene_gt, scene_gt_info, scene_camera, mask, "
+                           "mask_visib) (default: nocs)")
     make.add_argument("--shard-size", type=int, metavar="K",
                       help="scenes per shard (default: 4 sequences, or 10 camera scene folders)")
     make.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
@@ -77,8 +78,10 @@ def run(args) -> int:
         if args.scenes < 1:
             raise ConfigError(f"--scenes must be a positive number of scenes, got {args.scenes}")
         args.images = args.scenes * args.views_per_scene
-    if args.format != "nocs":
-        raise ConfigError(f"--format {args.format}: --kind camera writes the NOCS CAMERA layout only, so far")
+    for name, value in (("--frames", args.frames), ("--depth-sensor", args.depth_sensor), ("--imu", args.imu),
+                        ("--stereo", args.stereo or None), ("--camera", args.camera)):
+        if value is not None:
+            raise ConfigError(f"{name} is for --kind sequences; --kind camera renders its own randomised views")
     from training.camera_dataset import DEFAULT_SHARD_SIZE, make_camera_dataset
 
     # the summary counts scenes that did not come to rest; one warning per scene would bury the bar
@@ -93,7 +96,8 @@ def run(args) -> int:
         summary = make_camera_dataset(args.out, args.images, seed=args.seed, backgrounds_dir=args.backgrounds,
                                       views_per_scene=args.views_per_scene, split_fractions=_fractions(args.split),
                                       workers=args.workers, ray_address=args.ray,
-                                      shard_size=args.shard_size or DEFAULT_SHARD_SIZE, progress=progress)
+                                      shard_size=args.shard_size or DEFAULT_SHARD_SIZE, fmt=args.format,
+                                      progress=progress)
     finally:
         bar.close()
     print(summary.describe())

@@ -36,6 +36,14 @@ def test_pool_models_are_reproducible_and_disjoint_between_pool_keys():
     assert not np.array_equal(a.get("mug", 1).mesh.bounds, other.get("mug", 1).mesh.bounds)
 
 
+def test_pool_model_index_inverts_the_model_name():
+    pool = AssetPool(5, 1, "tr", 3)
+    assert [pool.model_index("mug", pool.model_name("mug", k)) for k in range(3)] == [0, 1, 2]
+    for name in ("mug_tr00003", "mug_te00001", "bowl_tr00001", "mug_tr1", "mug_tr-0001", "mug_tr"):
+        with pytest.raises(ValueError, match="is not a mug model of this pool"):
+            pool.model_index("mug", name)
+
+
 def test_kelvin_colours_go_from_warm_to_cool():
     warm, daylight, cool = kelvin_rgb(2500), kelvin_rgb(6600), kelvin_rgb(9000)
     assert warm[0] == 1.0 and warm[2] < 0.4

@@ -305,3 +305,30 @@ def test_bop_copy_follows_the_toolkit_conventions_and_agrees_with_the_sequence(t
                 assert np.all(cv2.dilate(hull, np.ones((3, 3), np.uint8))[full] > 0)
                 assert info["px_count_all"] == full.sum() and info["px_count_visib"] == visib.sum()
                 assert info["visib_fract"] == pytest.approx(visib.sum() / full.sum())
+
+
+def test_coco_annotations_leave_out_distractors_and_instances_not_in_the_mask():
+    from sim.datasets.coco import frame_annotations
+
+    mask = np.full((6, 8), 255, np.uint8)
+    mask[1:3, 2:5] = 1  # a distractor (class 0), as CAMERA's meta files mark them
+    mask[4, 6] = 2
+    annotations = frame_annotations(mask, [(1, 0), (2, 3), (3, 5)], image_id=7)  # 3: listed, not in view
+    assert [(a["id"], a["category_id"], a["area"], a["bbox"]) for a in annotations] == [(7 * 256 + 2, 3, 1.0,
+                                                                                         [6.0, 4.0, 1.0, 1.0])]
+
+
+def test_an_unreadable_shard_part_is_a_one_line_error_naming_it(tmp_path):
+    from sim.datasets import bop
+    from sim.datasets.coco import fragment_path, merge_fragments
+
+    for rel, merge in ((fragment_path(0, "val"), lambda: merge_fragments(tmp_path, [0], {}, "val")),
+                       (bop.info_fragment_path(0), lambda: bop.merge_models_info(tmp_path, [0]))):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text('{"images": [')
+        with pytest.raises(InputFileError, match="not a readable") as info:
+            merge()
+        assert rel in str(info.value) and "\n" not in str(info.value)
+    (tmp_path / fragment_path(0, "val")).write_text("[]")
+    with pytest.raises(InputFileError, match="not a COCO part"):
+        merge_fragments(tmp_path, [0], {}, "val")
