@@ -38,7 +38,9 @@ import numpy as np
 
 from mvrope.eval.trajectory_metrics import trajectory_metrics
 from mvrope.io.readers import read_sequence
-from mvrope.slam.flow import DisFlowEstimator, endpoint_errors, flow_from_depth, induced_flow
+from mvrope.io.flow_png import read_flow_png
+from mvrope.io.sequence_folder import frame_stem
+from mvrope.slam.flow import DisFlowEstimator, endpoint_errors, induced_flow
 from mvrope.slam.frame_graph import FrameGraphConfig
 from mvrope.slam.grid import Grid
 from mvrope.slam.imu_preintegration import ImuNoise
@@ -47,6 +49,7 @@ from mvrope.slam.scale_depth import depth_prior
 from mvrope.slam.slam import SlamConfig, run_slam
 from sim.config import PRESET_DIR, scene_config_from_dict
 from sim.generator import generate_sequence
+from sim.optical_flow import FlowCamera, optical_flow
 from sim.sensors import StructuredLightParams
 
 CONFIDENT = 0.5
@@ -68,6 +71,7 @@ def scene_config(frames: int, trajectory: str, seed: int, scale: str = "depth"):
             d["camera"].pop(key)
     d["sensors"] = {"depth": {"depth": "structure"}, "stereo": {"depth": "ideal", "stereo": True},
                     "imu": {"depth": "ideal", "imu": "euroc"}}[scale]
+    d.setdefault("render", {})["ground_truth"] = ["flow"]  # the flow report's adjacent-frame truth
     return scene_config_from_dict(d)
 
 
@@ -88,7 +92,12 @@ def flow_report(seq, gap: int, predicted: bool, n_pairs: int = 5):
             Ti, Tj = np.linalg.inv(fi.T_world_cam), np.linalg.inv(fj.T_world_cam)
             init = (induced_flow(K, q[0], Ti, Tj), induced_flow(K, q[1], Tj, Ti))
         f, _, c, _ = est.full_resolution(fi.color_rgb, fj.color_rgb, *init)
-        true, valid = flow_from_depth(K, fi.depth_gt_m, fj.depth_gt_m, fi.T_world_cam, fj.T_world_cam)
+        if gap == 1:  # the generator's ground truth, as written (mvrope generate --gt flow)
+            true, valid = read_flow_png(Path(seq.name) / f"{frame_stem(int(i))}_flow_fwd.png")
+        else:
+            h, w = fi.depth_gt_m.shape
+            exact = optical_flow(fi.depth_gt_m, fj.depth_gt_m, fi.T_world_cam, fj.T_world_cam, FlowCamera(K, w, h))
+            true, valid = exact.flow_px, exact.valid
         e, w = endpoint_errors(f, true, valid), c[valid]
         rows.append((e.mean(), (e * w).sum() / w.sum(), e[w > CONFIDENT].mean(), np.mean(w > CONFIDENT)))
     m = np.mean(rows, axis=0)

@@ -51,15 +51,22 @@ class CameraConfig:
             raise ConfigError(f"camera.fps must be positive, got {self.fps}")
 
 
+GROUND_TRUTH_OUTPUTS = ("flow", "normals")
+"""Optional per-frame ground truth (``[render] ground_truth``, ``mvrope generate --gt``)."""
+
+
 @dataclass(frozen=True)
 class RenderConfig:
     """blur_sigma_px: Gaussian lens blur of the colour image (px), which also anti-aliases it;
-    handle_min_pixels: a mug's handle counts as visible when at least this many handle pixels show."""
+    handle_min_pixels: a mug's handle counts as visible when at least this many handle pixels show;
+    ground_truth: optional per-frame outputs, of GROUND_TRUTH_OUTPUTS: "flow" (NNNN_flow_fwd.png to
+    the next frame, NNNN_flow_bwd.png to the previous one), "normals" (NNNN_normals.png)."""
 
     blur_sigma_px: float = 0.6
     handle_min_pixels: int = 10
     znear_m: float = 0.02
     zfar_m: float = 20.0
+    ground_truth: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.blur_sigma_px < 0:
@@ -68,6 +75,10 @@ class RenderConfig:
             raise ConfigError(f"render.handle_min_pixels must be >= 1, got {self.handle_min_pixels}")
         if not 0 < self.znear_m < self.zfar_m:
             raise ConfigError("render: need 0 < znear_m < zfar_m")
+        unknown = [g for g in self.ground_truth if g not in GROUND_TRUTH_OUTPUTS]
+        if unknown or len(set(self.ground_truth)) != len(self.ground_truth):
+            raise ConfigError(f"render.ground_truth: expected distinct values of {', '.join(GROUND_TRUTH_OUTPUTS)}, "
+                              f"got {list(self.ground_truth)}")
 
 
 @dataclass(frozen=True)
@@ -115,6 +126,8 @@ class SceneConfig:
         trajectory.pop("duration_s")  # set from frames and fps, not a key of its own
         camera.update(trajectory)
         d["sensors"] = self.sensors.to_table()  # overrides that are not set left out
+        if not self.render.ground_truth:  # sequences without the optional outputs stay byte-identical
+            d["render"].pop("ground_truth")
         return d
 
 

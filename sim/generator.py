@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import logging
 import time
 from collections import Counter
@@ -21,6 +22,7 @@ import numpy as np
 import mvrope
 from mvrope.errors import ConfigError
 from mvrope.geometry.transforms import invert_transform
+from mvrope.io.flow_png import encode_flow_png, encode_normals_png
 from mvrope.io.imu_csv import format_imu_csv
 from mvrope.io.nocs_models import camera_model_files, real_model_files
 from mvrope.io.sequence_folder import (DEPTH_SCALE, MODEL_SUBSET, SCHEMA, FrameRecord, SequenceWriter,
@@ -30,6 +32,7 @@ from scenes.build import build_scene
 from scenes.scene import Scene
 from sim.config import SceneConfig
 from sim.physics import SettleResult, settle
+from sim.optical_flow import FlowCamera, optical_flow
 from sim.render.lens_warp import LensWarp
 from sim.render.nocs_map import coord_image, handle_pixel_count, object_pixels_canonical
 from sim.render.scene_renderer import RenderedFrame, SceneRenderer
@@ -258,6 +261,8 @@ def generate_sensor_variants(configs: list[SceneConfig], out_dirs: list[str | Pa
                     color_rgb=color_rgb, depth_mm=depth_to_png_mm(depth_m), depth_gt_mm=source.depth_gt_mm,
                     mask=source.frame.inst_ids, coord_rgb=source.coord, meta_lines=source.meta, gt=source.gt,
                     right_rgb=right_out))
+                for name, make_bytes in source.extra_files.items():
+                    writer.add_file(name, make_bytes)
             if progress is not None:
                 progress(index + 1, base.frames)
         models = scene_model_files(settled.scene)
@@ -303,6 +308,10 @@ class _ViewSource:
             blur_sigma_px=base.render.blur_sigma_px, znear_m=base.render.znear_m, zfar_m=base.render.zfar_m,
             floor_rng=np.random.default_rng(np.random.SeedSequence(base.seed, spawn_key=(0x666C,)))))
         self.render_s = 0.0
+        I = settled.intrinsics
+        self.flow_camera = (FlowCamera(I.K, I.width, I.height) if warp is None
+                            else FlowCamera(I.K, I.width, I.height, warp.lens, warp.rays))
+        self._previous = None  # (index, depth_m, T_world_cam) of the last frame, for the flow
 
     def _timed(self, fn, *args):
         t0 = time.perf_counter()
@@ -329,8 +338,37 @@ class _ViewSource:
             self.base.render.handle_min_pixels, frame_rng(self.base.seed, index), self.rays)
         self.gt["image_path"] = frame_stem(index)
         self.depth_gt_mm = depth_to_png_mm(self.frame.depth_m)
+        self.extra_files = self._optional_ground_truth(index, T_world_cam)
         self._right_renders: dict[float, np.ndarray] = {}
         self._shuttered: dict[tuple, np.ndarray] = {}
+
+    def _optional_ground_truth(self, index: int, T_world_cam: np.ndarray) -> dict:
+        """{file name: () -> bytes} of the frame's ``[render] ground_truth`` outputs, encoded once
+        however many variants write them: its normals; its backward flow and the previous frame's
+        forward flow (each frame's forward flow is known once the next one is rendered; the last
+        frame's and the first frame's backward flow are written with no valid pixel)."""
+        wanted, stem, files = self.base.render.ground_truth, frame_stem(index), {}
+        if "normals" in wanted:
+            normals = self._timed(self.renderer.render_normals, T_world_cam)
+            normals = normals if self.warp is None else self.warp.nearest(normals)
+            files[f"{stem}_normals.png"] = functools.cache(lambda: encode_normals_png(normals))
+        if "flow" in wanted:
+            depth = self.frame.depth_m
+            no_flow = functools.cache(lambda: encode_flow_png(np.zeros(depth.shape + (2,), np.float32),
+                                                              np.zeros(depth.shape, bool)))
+            if self._previous is None:
+                files[f"{stem}_flow_bwd.png"] = no_flow
+            else:
+                prev_index, prev_depth, prev_T = self._previous
+                forward = optical_flow(prev_depth, depth, prev_T, T_world_cam, self.flow_camera)
+                backward = optical_flow(depth, prev_depth, T_world_cam, prev_T, self.flow_camera)
+                files[f"{frame_stem(prev_index)}_flow_fwd.png"] = functools.cache(
+                    lambda: encode_flow_png(forward.flow_px, forward.valid))
+                files[f"{stem}_flow_bwd.png"] = functools.cache(lambda: encode_flow_png(backward.flow_px, backward.valid))
+            if index == self.settled.T_world_cam.shape[0] - 1:
+                files[f"{stem}_flow_fwd.png"] = no_flow
+            self._previous = (index, depth, T_world_cam)
+        return files
 
     def _right_render(self, rig: SensorRig) -> np.ndarray | None:
         """The right camera's instantaneous pinhole render (None without stereo)."""
@@ -405,6 +443,22 @@ def _shutter_entry(rig: SensorRig, height: int) -> dict:
                                      "exposure; row r is exposed over t + r * line_delay_s +- exposure_s / 2"}}
 
 
+def ground_truth_entry(outputs: tuple[str, ...]) -> dict:
+    """sequence.json "ground_truth": the optional per-frame outputs and their encodings."""
+    entry = {}
+    if "flow" in outputs:
+        entry["flow"] = {"files": "NNNN_flow_fwd.png: frame N to N+1; NNNN_flow_bwd.png: frame N to N-1 "
+                                  "(the last frame's forward and the first frame's backward flow have no valid pixel)",
+                         "encoding": "KITTI 2015 16-bit RGB: u = (R - 32768) / 64, v = (G - 32768) / 64 px, "
+                                     "B = 1 where the point is visible in the other frame",
+                         "of": "the ground-truth geometry (depth_gt, mask, coord) at the frames' poses"}
+    if "normals" in outputs:
+        entry["normals"] = {"files": "NNNN_normals.png",
+                            "encoding": "16-bit RGB: n = C / 32767.5 - 1, unit normals in the OpenCV camera frame "
+                                        "(x right, y down, z forward), (0, 0, 0) where there is no surface"}
+    return entry
+
+
 def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled: SettledScene,
             exposure_gains: list[float] | None = None, models: dict[str, bytes] | None = None) -> Path:
     """sequence.json, IMU files, the object models (:func:`scene_model_files`) and the rest of the
@@ -426,6 +480,7 @@ def _finish(writer: SequenceWriter, config: SceneConfig, rig: SensorRig, settled
         "sensors": {"rgb": {"blur_sigma_px": config.render.blur_sigma_px}, **_shutter_entry(rig, config.camera.height),
                     **rig.describe(imu)},
         **({"exposure_gains": list(exposure_gains)} if exposure_gains else {}),
+        **({"ground_truth": ground_truth_entry(config.render.ground_truth)} if config.render.ground_truth else {}),
         "physics": {"settled": settled.physics.settled, "sim_time_s": settled.physics.sim_time_s,
                     "max_penetration_m": settled.physics.max_penetration_m},
     }

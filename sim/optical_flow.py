@@ -90,16 +90,17 @@ class FlowField:
         return self.state == VISIBLE
 
 
-def _depth_agrees(depth_b_m: np.ndarray, uv_b: np.ndarray, z_b: np.ndarray) -> np.ndarray:
-    """(N,) bool: one of the four pixels of ``depth_b_m`` around each ``uv_b`` is within tolerance of ``z_b``."""
+def _depth_agrees(depth_b_m: np.ndarray, u_b: np.ndarray, v_b: np.ndarray, z_b: np.ndarray) -> np.ndarray:
+    """(H, W) bool: one of the four pixels of ``depth_b_m`` around each (u_b, v_b) is within
+    tolerance of ``z_b`` (all (H, W); positions outside the image are clamped, the caller masks them)."""
     h, w = depth_b_m.shape
-    u0, v0 = np.floor(uv_b[:, 0]).astype(np.int64), np.floor(uv_b[:, 1]).astype(np.int64)
+    u0 = np.clip(np.floor(u_b), -1, w - 1).astype(np.int64)
+    v0 = np.clip(np.floor(v_b), -1, h - 1).astype(np.int64)
     tol = np.maximum(DEPTH_TOL_M, DEPTH_TOL_REL * z_b)
-    agrees = np.zeros(len(z_b), dtype=bool)
+    agrees = np.zeros(z_b.shape, dtype=bool)
     for du in (0, 1):
         for dv in (0, 1):
-            u, v = np.clip(u0 + du, 0, w - 1), np.clip(v0 + dv, 0, h - 1)
-            d = depth_b_m[v, u]
+            d = depth_b_m[np.clip(v0 + dv, 0, h - 1), np.clip(u0 + du, 0, w - 1)]
             agrees |= (d > 0) & (np.abs(d - z_b) <= tol)
     return agrees
 
@@ -110,27 +111,36 @@ def optical_flow(depth_a_m: np.ndarray, depth_b_m: np.ndarray, T_world_cam_a: np
 
     depth_a_m, depth_b_m : (H, W) z-depth (m) of the two views, 0 where nothing was rendered;
     T_world_cam_a, T_world_cam_b : (4, 4) camera-to-world poses (OpenCV camera frames).
+    Whole-image arithmetic in float64 (~30 ms for 640 x 480 on one core).
     """
     h, w = depth_a_m.shape
     if depth_b_m.shape != (h, w) or (camera.height, camera.width) != (h, w):
         raise ValueError(f"depth maps {depth_a_m.shape} and {depth_b_m.shape} and camera "
                          f"{camera.height}x{camera.width} must match")
     rays = camera.pixel_rays()
-    has_surface = depth_a_m > 0
-    z = depth_a_m[has_surface].astype(np.float64)
-    X_a = np.concatenate([rays[has_surface] * z[:, None], z[:, None]], axis=1)
+    z = depth_a_m.astype(np.float64)
+    x, y = rays[..., 0] * z, rays[..., 1] * z
     T_b_a = invert_transform(np.asarray(T_world_cam_b, dtype=np.float64)) @ np.asarray(T_world_cam_a, dtype=np.float64)
-    X_b = X_a @ T_b_a[:3, :3].T + T_b_a[:3, 3]
-    in_front = X_b[:, 2] > 1e-6
-    uv_b = np.full((len(z), 2), np.nan)
-    uv_b[in_front] = camera.project(X_b[in_front, :2] / X_b[in_front, 2:3])
-    inside = in_front & (uv_b[:, 0] >= -0.5) & (uv_b[:, 0] < w - 0.5) & (uv_b[:, 1] >= -0.5) & (uv_b[:, 1] < h - 0.5)
-    visible = np.zeros(len(z), dtype=bool)
-    visible[inside] = _depth_agrees(depth_b_m, uv_b[inside], X_b[inside, 2])
-    state_flat = np.where(~inside, OUT_OF_VIEW, np.where(visible, VISIBLE, OCCLUDED)).astype(np.uint8)
-    v, u = np.nonzero(has_surface)
+    R, t = T_b_a[:3, :3], T_b_a[:3, 3]
+    X_b, Y_b, Z_b = (R[k, 0] * x + R[k, 1] * y + R[k, 2] * z + t[k] for k in range(3))
+    has_surface = z > 0
+    in_front = has_surface & (Z_b > 1e-6)
+    safe_z = np.where(in_front, Z_b, 1.0)
+    xn, yn = X_b / safe_z, Y_b / safe_z
+    if camera.lens is None:
+        K = camera.K
+        u_b = K[0, 0] * xn + K[0, 1] * yn + K[0, 2]
+        v_b = K[1, 1] * yn + K[1, 2]
+    else:
+        uv = camera.project(np.stack([xn[in_front], yn[in_front]], axis=1))
+        u_b, v_b = np.zeros((h, w)), np.zeros((h, w))
+        u_b[in_front], v_b[in_front] = uv[:, 0], uv[:, 1]
+    inside = in_front & (u_b >= -0.5) & (u_b < w - 0.5) & (v_b >= -0.5) & (v_b < h - 0.5)
+    visible = inside & _depth_agrees(depth_b_m, u_b, v_b, Z_b)
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     flow = np.zeros((h, w, 2), dtype=np.float32)
-    flow[v[in_front], u[in_front]] = (uv_b[in_front] - np.stack([u[in_front], v[in_front]], axis=1)).astype(np.float32)
-    state = np.full((h, w), NO_SURFACE, dtype=np.uint8)
-    state[v, u] = state_flat
+    flow[..., 0] = np.where(in_front, u_b - u, 0.0)
+    flow[..., 1] = np.where(in_front, v_b - v, 0.0)
+    state = np.where(~has_surface, NO_SURFACE,
+                     np.where(~inside, OUT_OF_VIEW, np.where(visible, VISIBLE, OCCLUDED))).astype(np.uint8)
     return FlowField(flow, state)

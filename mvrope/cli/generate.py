@@ -30,6 +30,9 @@ def add_scene_selection(p) -> None:
     p.add_argument("--stereo", action="store_true",
                    help="also write the right camera image NNNN_right.png and T_left_right "
                         "(always on with --depth-sensor zed)")
+    p.add_argument("--gt", metavar="flow,normals",
+                   help="optional ground truth per frame (overrides [render] ground_truth): flow (KITTI-encoded "
+                        "NNNN_flow_fwd.png / _flow_bwd.png), normals (NNNN_normals.png)")
     p.add_argument("--camera", choices=CAMERA_MODELS,
                    help="colour camera sensor model (overrides [sensors.camera] model, keeping its parameter "
                         "overrides; 'ideal' drops them: the rendered image as it is; default: ideal)")
@@ -63,6 +66,9 @@ def load_config(args):
         sensor_changes["camera"] = (CameraTable() if args.camera == "ideal"
                                     else dataclasses.replace(config.sensors.camera, model=args.camera))
     try:
+        if getattr(args, "gt", None) is not None:
+            wanted = tuple(g.strip() for g in args.gt.split(",") if g.strip())
+            changes["render"] = dataclasses.replace(config.render, ground_truth=wanted)
         if sensor_changes:
             changes["sensors"] = dataclasses.replace(config.sensors, **sensor_changes)
         return dataclasses.replace(config, **changes)

@@ -6,7 +6,8 @@ Flow: the KITTI 2015 encoding, which flow tools read as it is (RAFT's and PWC-Ne
 0 where it is occluded there, leaves its image or there is no surface (the flow is still written
 where the point is occluded or leaves the image, so ``B`` and the flow together tell the cases
 apart; the frame's ``depth_gt`` tells where there is no surface). Resolution 1/64 px, range
-+-512 px (larger flow is refused, not clipped).
++-512 px: a valid pixel's larger flow is refused, not clipped; where the point is not visible in
+the other frame (e.g. it passes close to that camera) the flow is clipped to the range.
 
 Normals: unit vectors in the OpenCV camera frame (x right, y down, z forward; a surface facing the
 camera has n_z < 0) as ``n = C / 32767.5 - 1`` of a 16-bit RGB PNG's channels (x, y, z), so
@@ -50,10 +51,12 @@ def _read_rgb16(path: Path, what: str) -> np.ndarray:
 
 def encode_flow_png(flow_px: np.ndarray, valid: np.ndarray) -> bytes:
     """(H, W, 2) float flow (px) and (H, W) bool validity -> PNG bytes (KITTI encoding)."""
-    if np.abs(flow_px).max(initial=0.0) > MAX_FLOW_PX:
-        raise ValueError(f"flow of {np.abs(flow_px).max():.1f} px exceeds the encoding's +-{MAX_FLOW_PX:.0f} px")
+    largest = np.abs(flow_px[valid]).max(initial=0.0)
+    if largest > MAX_FLOW_PX:
+        raise ValueError(f"flow of {largest:.1f} px exceeds the encoding's +-{MAX_FLOW_PX:.0f} px")
     coded = np.empty(flow_px.shape[:2] + (3,), dtype=np.uint16)
-    coded[..., :2] = np.rint(flow_px.astype(np.float64) * FLOW_SCALE + FLOW_OFFSET).astype(np.uint16)
+    scaled = np.rint(flow_px.astype(np.float64) * FLOW_SCALE + FLOW_OFFSET)
+    coded[..., :2] = np.clip(scaled, 0, 65535).astype(np.uint16)
     coded[..., 2] = valid.astype(np.uint16)
     return _png_rgb16(coded)
 

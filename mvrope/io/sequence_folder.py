@@ -123,6 +123,11 @@ class SequenceWriter:
         while len(self._pending) > keep:
             self._pending.pop(0).result()  # re-raises a worker's exception here
 
+    def add_file(self, name: str, make_bytes) -> None:
+        """One more file of the folder (``make_bytes() -> bytes``, run on the writer's threads),
+        e.g. a frame's optional ground truth."""
+        self._submit(name, make_bytes)
+
     def add_frame(self, index: int, record: FrameRecord) -> None:
         stem = frame_stem(index)
         self._submit(f"{stem}_color.png", lambda: encode_png(record.color_rgb))

@@ -6,8 +6,8 @@ DIS optical flow (Kroeger et al., ECCV 2016) in both directions; its per-pixel c
 in for the learned weights Sigma_ij of eq. (1): forward-backward consistency
 exp(-|f(x) + b(x + f(x))|^2 / sigma^2), a photometric check (after the global exposure gain
 between the two images, as an auto-exposure camera changes it), a texture term, and zero where the
-target leaves the image. :func:`flow_from_depth` gives the exact flow of a static scene from a
-depth map and two poses, the ground truth the estimators are scored against.
+target leaves the image. The exact flow the estimators are scored against is the generator's
+(``sim.optical_flow``, written by ``mvrope generate --gt flow``).
 """
 
 from __future__ import annotations
@@ -178,32 +178,6 @@ def _pooled_field(gray_i: np.ndarray, gray_j: np.ndarray, flow_ij: np.ndarray, f
     """Flow i->j pooled to the grid with its confidence times i's texture weight."""
     pooled = pool_flow(flow_ij, pixel_confidence(gray_i, gray_j, flow_ij, flow_ji), grid)
     return FlowField(pooled.target_uv, pooled.weight * texture_weight(gray_i, grid))
-
-
-def flow_from_depth(K: np.ndarray, depth_i_m: np.ndarray, depth_j_m: np.ndarray, T_world_cam_i: np.ndarray,
-                    T_world_cam_j: np.ndarray, occlusion_rel: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
-    """Exact flow i->j of a static scene: (H, W, 2) px and (H, W) bool valid.
-
-    Valid where depth_i > 0, the point lies in front of j, lands inside j, and j's depth there
-    agrees within ``occlusion_rel`` (relative), i.e. the point is not occluded in j.
-    """
-    H, W = depth_i_m.shape
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-    z = depth_i_m.astype(np.float64)
-    P = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=-1)
-    T_j_i = np.linalg.inv(T_world_cam_j) @ T_world_cam_i
-    Q = P @ T_j_i[:3, :3].T + T_j_i[:3, 3]
-    zj = Q[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uj = K[0, 0] * Q[..., 0] / zj + K[0, 2]
-        vj = K[1, 1] * Q[..., 1] / zj + K[1, 2]
-    valid = (z > 0) & (zj > 1e-6) & (uj >= 0) & (uj <= W - 1) & (vj >= 0) & (vj <= H - 1)
-    flow = np.stack([uj - u, vj - v], axis=-1)
-    flow[~valid] = 0.0
-    seen = cv2.remap(depth_j_m.astype(np.float32), uj.astype(np.float32), vj.astype(np.float32),
-                     cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    valid &= np.abs(seen - zj) <= occlusion_rel * np.maximum(zj, 1e-6)
-    return flow, valid
 
 
 def induced_flow(K: np.ndarray, inv_depth_i: np.ndarray, T_cam_world_i: np.ndarray,

@@ -5,12 +5,13 @@ import numpy as np
 import pytest
 
 from mvrope.io.readers import read_sequence
-from mvrope.slam.flow import DisFlowEstimator, endpoint_errors, flow_from_depth, induced_flow, pool_flow
+from mvrope.slam.flow import DisFlowEstimator, endpoint_errors, induced_flow, pool_flow
 from mvrope.slam.grid import Grid
 from mvrope.slam.lie import se3_exp
 from mvrope.types import Intrinsics
 from sim.config import scene_config_from_dict
 from sim.generator import generate_sequence
+from sim.optical_flow import FlowCamera, optical_flow
 
 EPE_ADJACENT_PX = 0.6
 """DIS (medium preset) between adjacent frames: confident pixels within 0.6 px mean end-point
@@ -19,8 +20,6 @@ EPE_PREDICTED_PX = 0.8
 """Keyframes 6 frames apart, measured around a prediction 5 mm / 0.3 deg off: confident pixels
 within 0.8 px (measured ~0.5 px; without the prediction DIS aliases on the checkered floor, >3 px)."""
 CONFIDENT = 0.5
-EXACT_PX = 1e-9
-"""Closed-form flow: round-off only."""
 
 SCENE = {"seed": 3, "frames": 8, "objects": {"count": [3, 4]},
          "camera": {"width": 320, "height": 240, "fx": 270.0, "fy": 266.0, "cx": 161.5, "cy": 118.25,
@@ -34,15 +33,23 @@ def sequence(tmp_path_factory):
     return read_sequence(out)
 
 
-def test_flow_from_depth_of_a_translated_fronto_parallel_plane_is_the_closed_form_shift():
+def exact_flow(K, fi, fj):
+    """The exact flow i -> j of the generated scene and where it is valid (sim.optical_flow)."""
+    h, w = fi.depth_gt_m.shape
+    field = optical_flow(fi.depth_gt_m, fj.depth_gt_m, fi.T_world_cam, fj.T_world_cam, FlowCamera(K, w, h))
+    return field.flow_px, field.valid
+
+
+def test_induced_flow_of_a_translated_fronto_parallel_plane_is_the_closed_form_shift():
     K = Intrinsics(200.0, 180.0, 30.5, 20.25, 64, 48).K
     depth = np.full((48, 64), 2.0)
     T_wi = np.eye(4)
     T_wj = np.eye(4)
     T_wj[:3, 3] = [0.05, -0.02, 0.0]  # camera j moved right and up: points move left and down
-    flow, valid = flow_from_depth(K, depth, depth, T_wi, T_wj)
+    field = optical_flow(depth, depth, T_wi, T_wj, FlowCamera(K, 64, 48))
+    flow, valid = field.flow_px, field.valid
     expected = np.array([-200.0 * 0.05 / 2.0, 180.0 * 0.02 / 2.0])
-    assert np.abs(flow[valid] - expected).max() < EXACT_PX
+    assert np.abs(flow[valid] - expected).max() < 1e-5  # float32 output, as induced_flow
     assert valid.mean() > 0.8
     induced = induced_flow(K, 1.0 / depth, np.linalg.inv(T_wi), np.linalg.inv(T_wj))
     assert np.abs(induced[valid] - expected).max() < 1e-5  # float32 output
@@ -78,7 +85,7 @@ def test_dis_flow_between_adjacent_frames_is_subpixel_where_confident_and_confid
     est = DisFlowEstimator()
     fi, fj = sequence.frame(2), sequence.frame(3)
     f_ij, _, c_ij, _ = est.full_resolution(fi.color_rgb, fj.color_rgb)
-    true, valid = flow_from_depth(sequence.intrinsics.K, fi.depth_gt_m, fj.depth_gt_m, fi.T_world_cam, fj.T_world_cam)
+    true, valid = exact_flow(sequence.intrinsics.K, fi, fj)
     mean, weighted, confident = _epe_report("adjacent frames", f_ij, c_ij, true, valid)
     assert confident < EPE_ADJACENT_PX
     assert weighted < mean
@@ -96,7 +103,7 @@ def test_flow_measured_around_a_prediction_is_subpixel_across_a_keyframe_gap(seq
     init_ij = induced_flow(K, q_i, T_cw_i, T_cw_j_guess)
     init_ji = induced_flow(K, q_j, T_cw_j_guess, T_cw_i)
     f_ij, _, c_ij, _ = est.full_resolution(fi.color_rgb, fj.color_rgb, init_ij, init_ji)
-    true, valid = flow_from_depth(K, fi.depth_gt_m, fj.depth_gt_m, fi.T_world_cam, fj.T_world_cam)
+    true, valid = exact_flow(K, fi, fj)
     mean, weighted, confident = _epe_report("6-frame gap, predicted", f_ij, c_ij, true, valid)
     assert confident < EPE_PREDICTED_PX
     assert weighted < mean

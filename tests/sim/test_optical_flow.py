@@ -269,6 +269,9 @@ def test_flow_and_normals_pngs_round_trip_at_their_resolution(tmp_path):
     assert np.array_equal(back_valid, valid) and np.abs(back - flow).max() <= 0.5 / 64 + 1e-6
     with pytest.raises(ValueError, match="exceeds"):
         encode_flow_png(np.full((2, 2, 2), MAX_FLOW_PX + 1, np.float32), np.ones((2, 2), bool))
+    far = np.full((2, 2, 2), 1e6, np.float32)  # not visible: clipped to the range
+    (tmp_path / "far.png").write_bytes(encode_flow_png(far, np.zeros((2, 2), bool)))
+    assert np.allclose(read_flow_png(tmp_path / "far.png")[0], (65535 - 2 ** 15) / 64)
     n = rng.normal(size=(24, 32, 3))
     n /= np.linalg.norm(n, axis=2, keepdims=True)
     n[0, :5] = 0.0
@@ -281,3 +284,95 @@ def test_flow_and_normals_pngs_round_trip_at_their_resolution(tmp_path):
         read_flow_png(tmp_path / "bad.png")
     with pytest.raises(InputFileError, match="missing"):
         read_normals_png(tmp_path / "none.png")
+
+
+GT_SCENE_TOML = """
+seed = 21
+frames = 24
+[objects]
+count = [3, 4]
+[camera]
+width = 160
+height = 120
+fx = 140.0
+fy = 138.0
+cx = 81.5
+cy = 58.25
+[render]
+ground_truth = ["flow", "normals"]
+"""
+
+
+@pytest.mark.parametrize("camera", ["ideal", "d435"])
+def test_generate_writes_flow_and_normals_that_agree_with_its_own_maps(tmp_path, camera):
+    import json
+
+    from mvrope.cli import main as mvrope_main
+    from mvrope.io.sequence_folder import SequenceFolder
+
+    (tmp_path / "scene.toml").write_text(GT_SCENE_TOML)
+    out = tmp_path / "seq"
+    assert mvrope_main(["generate", "--out", str(out), "--scene", str(tmp_path / "scene.toml"), "--camera", camera,
+                        "--no-progress"]) == 0
+    meta = json.loads((out / "sequence.json").read_text())
+    assert set(meta["ground_truth"]) == {"flow", "normals"}
+    seq = SequenceFolder(out, undistort=False)  # the files describe the images as recorded
+    n = len(seq)
+    _, first_valid = read_flow_png(out / "0000_flow_bwd.png")
+    _, last_valid = read_flow_png(out / f"{n - 1:04d}_flow_fwd.png")
+    assert not first_valid.any() and not last_valid.any()  # no frame before the first, none after the last
+    for i in (0, 11, n - 2):
+        a, b = seq.frame(i), seq.frame(i + 1)
+        fwd, fwd_valid = read_flow_png(out / f"{i:04d}_flow_fwd.png")
+        bwd, bwd_valid = read_flow_png(out / f"{i + 1:04d}_flow_bwd.png")
+        assert fwd_valid.mean() > 0.8 and bwd_valid.mean() > 0.8
+        v, u = np.nonzero(fwd_valid)
+        exact = np.stack([u, v], 1) + fwd[v, u]
+        target = np.rint(exact).astype(int)
+        tu, tv = np.clip(target[:, 0], 0, 159), np.clip(target[:, 1], 0, 119)
+        same_id = b.mask[tv, tu] == a.mask[v, u]
+        # a point rounded onto another instance lies at a silhouette of b: next to another id
+        ids = b.mask.astype(np.float32)
+        edge = cv2.dilate(ids, np.ones((3, 3))) != cv2.erode(ids, np.ones((3, 3)))
+        # forward then backward flow come back to the start (backward flow sampled bilinearly where
+        # its four pixels around the target are valid, within 0.5 px of each other and of the point's
+        # own instance: one surface)
+        back = np.stack([cv2.remap(bwd[..., k], exact[:, 0].astype(np.float32).reshape(-1, 1),
+                                   exact[:, 1].astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR).ravel()
+                         for k in range(2)], axis=1)
+        u0 = np.clip(np.floor(exact[:, 0]).astype(int), 0, 158)
+        v0 = np.clip(np.floor(exact[:, 1]).astype(int), 0, 118)
+        corners = [(v0, u0), (v0, u0 + 1), (v0 + 1, u0), (v0 + 1, u0 + 1)]
+        quad = np.stack([bwd[c] for c in corners], axis=1)
+        one_surface = np.all([b.mask[c] == a.mask[v, u] for c in corners], axis=0)  # not across a silhouette
+        on_grid = (exact[:, 0] >= 0) & (exact[:, 0] <= 159) & (exact[:, 1] >= 0) & (exact[:, 1] <= 119)
+        smooth = (np.all([bwd_valid[c] for c in corners], axis=0) & (np.ptp(quad, axis=1).max(1) < 0.5)
+                  & one_surface & on_grid)
+        round_trip = np.linalg.norm(fwd[v, u] + back, axis=1)[smooth]
+        assert smooth.mean() > 0.8
+        print(f"{camera} frame {i}: same id {same_id.mean():.4f} (others all at silhouettes: "
+              f"{edge[tv, tu][~same_id].all()}), forward + backward median {np.median(round_trip):.4f} px, "
+              f"p95 {np.percentile(round_trip, 95):.4f} px")
+        assert same_id.mean() > 0.97 and edge[tv, tu][~same_id].all()
+        assert np.percentile(round_trip, 95) < 0.05
+        normals = read_normals_png(out / f"{i:04d}_normals.png")
+        has = np.any(normals != 0, axis=2)
+        assert np.array_equal(has, a.depth_gt_m > 0)
+        assert np.allclose(np.linalg.norm(normals[has], axis=1), 1.0, atol=1e-4)
+        up = seq.T_world_cam[i][:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        assert np.mean((normals[has & (a.mask == 255)] @ up) > 0.999) > 0.5  # the table top faces up
+
+
+def test_sequences_without_the_option_have_no_extra_files_and_bad_values_are_one_line_errors(tmp_path, capsys):
+    from mvrope.cli import main as mvrope_main
+
+    (tmp_path / "scene.toml").write_text(GT_SCENE_TOML.replace('ground_truth = ["flow", "normals"]', ""))
+    out = tmp_path / "seq"
+    assert mvrope_main(["generate", "--out", str(out), "--scene", str(tmp_path / "scene.toml"), "--no-progress"]) == 0
+    assert not list(out.glob("*_flow_*")) and not list(out.glob("*_normals.png"))
+    assert "ground_truth" not in (out / "sequence.json").read_text()
+    code = mvrope_main(["generate", "--out", str(tmp_path / "bad"), "--scene", str(tmp_path / "scene.toml"),
+                        "--gt", "flow,depth", "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "ground_truth" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
