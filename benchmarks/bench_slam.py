@@ -42,7 +42,6 @@ from mvrope.io.flow_png import read_flow_png
 from mvrope.io.sequence_folder import frame_stem
 from mvrope.slam.flow import DisFlowEstimator, endpoint_errors, induced_flow
 from mvrope.slam.frame_graph import FrameGraphConfig
-from mvrope.slam.grid import Grid
 from mvrope.slam.imu_preintegration import ImuNoise
 from mvrope.slam.imu_scale_bound import bound_from_system, imu_scale_bound, linearised_scale_step, scale_system
 from mvrope.slam.scale_depth import depth_prior
@@ -122,7 +121,7 @@ def slam_report(seq, name: str, config: SlamConfig, scale: str = "depth"):
     kfs = result.keyframes
     idx, se3, sim3 = keyframe_metrics(seq, result)
     errs, grid_errs = [], []
-    grid = Grid.from_intrinsics(seq.intrinsics)
+    grid = SlamConfig().grid_for(seq.intrinsics)
     for k in kfs:
         f = seq.frame(k.frame_index)
         ok = (f.mask != 255) & (f.depth_gt_m > 0) & (k.depth_m > 0)

@@ -28,6 +28,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from mvrope.errors import ConfigError, InputFileError
+from mvrope.eval.depth_errors import ObjectDepthErrors
 from mvrope.io.mask_folder import MaskFolder
 from mvrope.io.nocs_results import NocsResult
 from mvrope.objects.fusion import FusionConfig, ObjectFusion, nocs_results
@@ -264,9 +265,12 @@ def run(sequence: Sequence, config: RunConfig,
                        "timings_s": dict(slam.timings_s)}
         source = slam_keyframes(sequence, config, slam, stage)
         progress = None
+    depth_errors = ObjectDepthErrors()
     t_load = time.perf_counter()
     for keyframe, frame in source:
         load_s += time.perf_counter() - t_load
+        if slam_report is not None and frame.depth_gt_m is not None and frame.mask is not None:
+            depth_errors.add(keyframe.depth_m, frame.depth_gt_m, frame.mask)
         fusion.add_keyframe(keyframe)
         if on_keyframe is not None:
             on_keyframe(keyframe, frame)
@@ -278,6 +282,8 @@ def run(sequence: Sequence, config: RunConfig,
             progress(len(frame_indices), n_keyframes)
         t_load = time.perf_counter()
     fused = fusion.finish()
+    if slam_report is not None:
+        slam_report["object_depth_error"] = depth_errors.summary()
     timings = {"load": load_s - stage.seconds, "slam": slam_s, "nocs": stage.seconds, **fused.timings_s,
                "total": time.perf_counter() - start}
     T_world_cam_gt = np.stack(T_gt) if T_gt and all(T is not None for T in T_gt) else None

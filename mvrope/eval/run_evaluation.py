@@ -161,6 +161,9 @@ def evaluate_run(result: RunResult, results: list[NocsResult]) -> RunEvaluation:
         align = "none" if result.config.get("oracle_poses") else "se3"
         try:
             metrics["trajectory"] = trajectory_metrics(result.T_world_cam_gt, result.T_world_cam, align).to_dict()
+            if align != "none":  # the metric scale's error: the estimate's size over the truth's, minus 1
+                sim3 = trajectory_metrics(result.T_world_cam_gt, result.T_world_cam, "sim3")
+                metrics["trajectory"]["scale_error_rel"] = float(1.0 / sim3.scale - 1.0)
         except ValueError as exc:
             logger.warning("no trajectory metrics: %s", exc)
         if align != "none":

@@ -18,7 +18,8 @@ system): the baseline of the benchmark and the reference of the tests.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, replace
+import time
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg
@@ -93,8 +94,8 @@ class Linearization:
     gp: np.ndarray           # (6F,)
     C: np.ndarray            # (N, M) depth diagonal (with damping and prior)
     bd: np.ndarray           # (N, M)
-    E_src: np.ndarray        # (E, M, 6) coupling of pose ii[e] with d_ii[e] (free index order)
-    E_dst: np.ndarray        # (E, M, 6) coupling of pose jj[e] with d_ii[e]
+    E_src: np.ndarray        # (E, 6, M) coupling of pose ii[e] with d_ii[e], a row of cells per pose dof
+    E_dst: np.ndarray        # (E, 6, M) coupling of pose jj[e] with d_ii[e]
     cost: float
     free_index: np.ndarray   # (N,) position among free poses, -1 if fixed
 
@@ -250,20 +251,19 @@ def linearize(problem: BAProblem, config: BAConfig) -> Linearization:
         if a >= 0 and b >= 0:
             Hpp[6 * a:6 * a + 6, 6 * b:6 * b + 6] += Hij[e]
             Hpp[6 * b:6 * b + 6, 6 * a:6 * a + 6] += Hij[e].T
-    C = np.zeros((N, M))
-    bd = np.zeros((N, M))
     wJd = w[..., None] * Jd                                             # (E, M, 2)
-    np.add.at(C, problem.ii, wJd[..., 0] * Jd[..., 0] + wJd[..., 1] * Jd[..., 1])
-    np.add.at(bd, problem.ii, wJd[..., 0] * r[..., 0] + wJd[..., 1] * r[..., 1])
+    source = np.zeros((N, n_e))
+    source[problem.ii, np.arange(n_e)] = 1.0                            # sums each map's edges (BLAS, not add.at)
+    C = source @ (wJd[..., 0] * Jd[..., 0] + wJd[..., 1] * Jd[..., 1])
+    bd = source @ (wJd[..., 0] * r[..., 0] + wJd[..., 1] * r[..., 1])
     C_s, b_s, cost_s = stereo_terms(problem, problem.inv_depth, config)
     C += problem.prior_info + config.eta + C_s
     bd += problem.prior_info * (problem.prior_inv_depth - problem.inv_depth) + b_s
     cost += cost_s
     dp = problem.inv_depth - problem.prior_inv_depth
     cost += 0.5 * float(np.sum(problem.prior_info * dp ** 2))
-    E_dst_t = wJj[:, :, 0] * Jd[:, None, :, 0] + wJj[:, :, 1] * Jd[:, None, :, 1]   # (E, 6, M)
-    E_src_t = -(AdT @ E_dst_t)
-    E_dst, E_src = E_dst_t.transpose(0, 2, 1), E_src_t.transpose(0, 2, 1)         # (E, M, 6) views
+    E_dst = wJj[:, :, 0] * Jd[:, None, :, 0] + wJj[:, :, 1] * Jd[:, None, :, 1]   # (E, 6, M)
+    E_src = -(AdT @ E_dst)
     return Linearization(Hpp, gp, C, bd, E_src, E_dst, cost, free_index)
 
 
@@ -284,29 +284,27 @@ def _cholesky_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def schur_system(problem: BAProblem, lin: Linearization) -> tuple[np.ndarray, np.ndarray, list]:
     """Reduced camera system S dxi = g~ after eliminating the free depths, and per depth map k the
-    (pose positions, coupling (A, M, 6)) needed for back-substitution."""
+    (free pose positions, coupling (A, 6, M)) needed for back-substitution."""
     S = lin.Hpp.copy()
     g = lin.gp.copy()
     Q = 1.0 / lin.C
     couplings = []
     for k in np.flatnonzero(problem.depth_free):
         out = np.flatnonzero(problem.ii == k)
-        poses = [k] + [int(j) for j in problem.jj[out]]
-        uniq = sorted(set(p for p in poses if lin.free_index[p] >= 0))
-        if not uniq:
+        idx, blocks = [], []                      # free pose positions and their (6, M) couplings with d_k
+        if len(out) and lin.free_index[k] >= 0:
+            idx.append(int(lin.free_index[k]))
+            blocks.append(lin.E_src[out].sum(axis=0))
+        for e in out:                             # one edge per (k, j): no pose twice
+            if lin.free_index[problem.jj[e]] >= 0:
+                idx.append(int(lin.free_index[problem.jj[e]]))
+                blocks.append(lin.E_dst[e])
+        if not idx:
             couplings.append((k, [], None))
             continue
-        pos = {p: n for n, p in enumerate(uniq)}
-        Ek = np.zeros((len(uniq), Q.shape[1], 6))
-        if k in pos:
-            Ek[pos[k]] += lin.E_src[out].sum(axis=0)
-        for e in out:
-            j = int(problem.jj[e])
-            if j in pos:
-                Ek[pos[j]] += lin.E_dst[e]
-        Em = Ek.transpose(0, 2, 1).reshape(6 * len(uniq), -1)             # (6A, M)
+        Ek = np.stack(blocks)                                             # (A, 6, M)
+        Em = Ek.reshape(6 * len(idx), -1)                                 # (6A, M)
         EQ = Em * Q[k][None, :]
-        idx = [int(lin.free_index[p]) for p in uniq]
         rows = (6 * np.array(idx)[:, None] + np.arange(6)).ravel()
         S[np.ix_(rows, rows)] -= EQ @ Em.T
         g[rows] -= EQ @ lin.bd[k]
@@ -349,9 +347,10 @@ def back_substitute(problem: BAProblem, lin: Linearization, couplings: list, dxi
     dd = np.zeros_like(problem.inv_depth)
     Q = 1.0 / lin.C
     for k, idx, Ek in couplings:
-        rhs = lin.bd[k].copy()
-        for a, fa in enumerate(idx):
-            rhs -= Ek[a] @ dxi[6 * fa:6 * fa + 6]
+        rhs = lin.bd[k]
+        if idx:
+            rows = (6 * np.array(idx)[:, None] + np.arange(6)).ravel()
+            rhs = rhs - dxi[rows] @ Ek.reshape(6 * len(idx), -1)
         dd[k] = Q[k] * rhs
     return dd
 
@@ -389,7 +388,7 @@ def solve_full(problem: BAProblem, lin: Linearization, lm: float, ep: float) -> 
                 continue
             r = (6 * f + np.arange(6))[:, None].repeat(M, 1).ravel()
             c = np.tile(col[k] + m, 6)
-            v = Ep.T.ravel()
+            v = Ep.ravel()
             rows += [r, c]; cols += [c, r]; vals += [v, v]
     n = F6 + len(dfree) * M
     A = scipy.sparse.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
@@ -406,7 +405,10 @@ class BAResult:
     """problem : at the solution; cost_initial / cost_final : robust cost;
     pose_covariance : (6F, 6F) inverse of the reduced camera system at the solution (free poses,
     (v, w) left-perturbation coordinates of T_cam_world), None when not asked for;
-    iterations : accepted steps."""
+    iterations : accepted steps; timings_s : seconds spent building the reduced system
+    ("linearize": Jacobians, normal equations and the Schur complement), solving it ("solve": the
+    Cholesky solve and back-substitution, or the full sparse solve) and evaluating candidate
+    steps ("cost")."""
 
     problem: BAProblem
     cost_initial: float
@@ -414,6 +416,7 @@ class BAResult:
     pose_covariance: np.ndarray | None
     iterations: int
     extra: object = None
+    timings_s: dict = field(default_factory=dict)
 
 
 def _with_extra(S: np.ndarray, g: np.ndarray, cost: float, problem: BAProblem, lin: Linearization, extra):
@@ -451,7 +454,9 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
     accepted = 0
     S = np.zeros((0, 0))
     cost_last = None
+    timings = {"linearize": 0.0, "solve": 0.0, "cost": 0.0}
     for _ in range(config.iterations):
+        t0 = time.perf_counter()
         if use_schur:
             lin, S, g, couplings = reduced_system(problem, config, config.edge_chunk)
             S, g, lin_cost = _with_extra(S, g, lin.cost, problem, lin, extra)
@@ -461,7 +466,9 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
         cost0 = lin_cost if cost0 is None else cost0
         cost_last = lin_cost if cost_last is None else cost_last
         F6 = 6 * int(problem.pose_free.sum())
+        timings["linearize"] += time.perf_counter() - t0
         for _try in range(4):
+            t0 = time.perf_counter()
             if use_schur:
                 step = _cholesky_solve(_damped(S, lm, config.ep), g) if len(g) else g
                 dxi = step[:F6]
@@ -469,11 +476,14 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
             else:
                 dxi, dd = solve_full(problem, lin, lm, config.ep)
             candidate = apply_step(problem, dxi, dd)
+            t1 = time.perf_counter()
+            timings["solve"] += t1 - t0
             new_cost = total_cost(candidate, candidate.T_cam_world, candidate.inv_depth, config, config.edge_chunk)
             extra_candidate = None
             if extra is not None:
                 extra_candidate = extra.retract(step[F6:])
                 new_cost += extra_candidate.error(candidate.T_cam_world)
+            timings["cost"] += time.perf_counter() - t1
             if new_cost <= lin_cost:
                 problem = candidate
                 extra = extra_candidate if extra is not None else None
@@ -492,10 +502,10 @@ def bundle_adjust(problem: BAProblem, config: BAConfig = BAConfig(), use_schur: 
         if cost_last is None:
             cost_last = cost0 = total_cost(problem, problem.T_cam_world, problem.inv_depth, config) + (
                 extra.error(problem.T_cam_world) if extra is not None else 0.0)
-        return BAResult(problem, float(cost0), float(cost_last), None, accepted, extra)
+        return BAResult(problem, float(cost0), float(cost_last), None, accepted, extra, timings)
     lin, S, g, _ = reduced_system(problem, config, config.edge_chunk)
     S, _, cost_final = _with_extra(S, g, lin.cost, problem, lin, extra)
     F6 = 6 * int(problem.pose_free.sum())
     cov = np.linalg.inv(_damped(S, 0.0, config.ep))[:F6, :F6] if len(S) else S
     return BAResult(problem, float(cost0 if cost0 is not None else cost_final), float(cost_final), cov, accepted,
-                    extra)
+                    extra, timings)

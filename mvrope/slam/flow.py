@@ -75,12 +75,18 @@ def _pixel_grid(H: int, W: int, dtype: str):
     return gx, gy
 
 
-def warp(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """Sample ``image`` (H, W[, C]) at x + flow(x), bilinear; NaN-free (edges replicated)."""
+def _sample_maps(flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(map_x, map_y) float32 (H, W): where x + flow(x) lands, for cv2.remap."""
     H, W = flow.shape[:2]
     gx, gy = _pixel_grid(H, W, "float32")
-    return cv2.remap(image, gx + flow[..., 0].astype(np.float32), gy + flow[..., 1].astype(np.float32),
-                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return gx + flow[..., 0].astype(np.float32, copy=False), gy + flow[..., 1].astype(np.float32, copy=False)
+
+
+def warp(image: np.ndarray, flow: np.ndarray, maps: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Sample ``image`` (H, W[, C]) at x + flow(x), bilinear; NaN-free (edges replicated).
+    ``maps`` : the flow's :func:`_sample_maps`, when the caller has them already."""
+    map_x, map_y = maps if maps is not None else _sample_maps(flow)
+    return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def pixel_confidence(gray_i: np.ndarray, gray_j: np.ndarray, flow_ij: np.ndarray,
@@ -88,18 +94,21 @@ def pixel_confidence(gray_i: np.ndarray, gray_j: np.ndarray, flow_ij: np.ndarray
     """(H, W) float32 confidence of the forward flow i->j (see the module docstring); without
     ``flow_ji`` only the photometric and bounds checks."""
     H, W = gray_i.shape
-    gx, gy = _pixel_grid(H, W, "float32")
-    tx, ty = gx + flow_ij[..., 0], gy + flow_ij[..., 1]
+    maps = _sample_maps(flow_ij)
+    tx, ty = maps
     inside = (tx >= 0) & (tx <= W - 1) & (ty >= 0) & (ty <= H - 1)
-    gi, gj = gray_i.astype(np.float32), warp(gray_j.astype(np.float32), flow_ij)
+    gi, gj = gray_i.astype(np.float32), warp(gray_j.astype(np.float32), flow_ij, maps)
     lit = inside & (gi > EXPOSURE_MIN_DN) & (gj > EXPOSURE_MIN_DN)
     gain = float(gi[lit].sum() / gj[lit].sum()) if lit.any() else 1.0  # the exposure change between the views
-    photo = np.abs(gi - np.float32(gain) * gj)
-    conf = np.exp(-(photo / PHOTO_SIGMA_DN) ** 2)
+    photo = gi - np.float32(gain) * gj
+    exponent = photo * photo * np.float32(1.0 / PHOTO_SIGMA_DN ** 2)
     if flow_ji is not None:
-        back = warp(flow_ji, flow_ij)
-        conf = conf * np.exp(-np.sum((flow_ij + back) ** 2, axis=-1) / FB_SIGMA_PX ** 2)
-    return np.where(inside, conf, 0.0).astype(np.float32)
+        round_trip = flow_ij + warp(flow_ji, flow_ij, maps)
+        # written out: numpy's sum over a last axis of 2 is ~20x slower than the two products
+        dx, dy = round_trip[..., 0], round_trip[..., 1]
+        exponent += (dx * dx + dy * dy) * np.float32(1.0 / FB_SIGMA_PX ** 2)
+    exponent[~inside] = np.inf
+    return np.exp(-exponent).astype(np.float32, copy=False)
 
 
 def texture_weight(gray: np.ndarray, grid: Grid) -> np.ndarray:

@@ -34,7 +34,7 @@ from mvrope.slam.dense_ba import BAProblem, bundle_adjust, reproject
 from mvrope.slam.flow import DisFlowEstimator, FlowEstimator, induced_flow, pixel_confidence, pool_flow, \
     texture_weight, to_gray
 from mvrope.slam.frame_graph import frame_distance, loop_distance_matrix, loop_edges, new_keyframe_neighbours
-from mvrope.slam.grid import Grid
+from mvrope.slam.grid import FlowView
 from mvrope.slam.imu_preintegration import ImuNoise
 from mvrope.slam.imu_static import StaticGyroBias
 from mvrope.slam.keyframes import CONFIDENT, motion_decision
@@ -52,7 +52,7 @@ from mvrope.types import ImuSamples, Intrinsics
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["DenseSlam", "run_slam", "SlamConfig", "ImuSlamConfig", "SLAM_PROFILES", "SlamKeyframe", "SlamResult",
+__all__ = ["DenseSlam", "run_slam", "slam_for_sequence", "add_sequence_frame", "FRAME_PARTS", "SlamConfig", "ImuSlamConfig", "SLAM_PROFILES", "SlamKeyframe", "SlamResult",
            "TrackingEvent", "ImuInitializationError", "LOST_TEXTURE", "LOST_MATCHES", "LOST_BA",
            "COVARIANCE_INFLATION"]
 
@@ -67,12 +67,16 @@ term, sensor noise the photometric and consistency terms)."""
 class _Keyframe:
     """Mutable state of one keyframe inside the SLAM."""
 
-    def __init__(self, frame_index, timestamp_s, rgb, depth_m, prior, T_cam_world, inv_depth, stereo=None):
+    def __init__(self, frame_index, timestamp_s, rgb, flow_rgb, track_gray, depth_m, prior, T_cam_world, inv_depth,
+                 stereo=None):
         self.stereo = stereo  # (target (M, 2), weight (M,)) in the right image, or None
         self.frame_index = frame_index
         self.timestamp_s = timestamp_s
         self.rgb = rgb
-        self.gray = to_gray(rgb)
+        self.shape = rgb.shape[:2]
+        self.flow_rgb = flow_rgb    # the image the flow is measured on (FlowView)
+        self.flow_gray = to_gray(flow_rgb)
+        self.track_gray = track_gray  # the image frames are tracked against (the track view)
         self.depth_m = depth_m
         self.prior = prior
         self.T_cam_world = T_cam_world
@@ -104,7 +108,11 @@ class DenseSlam(ImuCoupling):
         self.intrinsics = intrinsics
         self.T_right_left = None if T_left_right is None else np.linalg.inv(T_left_right)
         self.K = intrinsics.K
-        self.grid = Grid.from_intrinsics(intrinsics)
+        self.grid = config.grid_for(intrinsics)
+        flow_ds, track_ds, stereo_ds = config.downsampling_for(intrinsics)
+        self.view = FlowView.for_grid(intrinsics, self.grid, flow_ds)
+        self.track_view = FlowView.for_grid(intrinsics, self.grid, track_ds)
+        self.stereo_view = FlowView.for_grid(intrinsics, self.grid, stereo_ds)
         self.config = config
         self._motion_config = config.motion if imu is None or config.motion.max_interval_s is not None \
             else replace(config.motion, max_interval_s=config.imu.max_keyframe_interval_s)
@@ -118,7 +126,13 @@ class DenseSlam(ImuCoupling):
         self._n_frames = 0
         self.passes_skipped = 0
         self.loop_edges: list[tuple[int, int]] = []
-        self.timings = {"flow": 0.0, "stereo": 0.0, "ba": 0.0, "track": 0.0, "final_ba": 0.0, "imu": 0.0}
+        # seconds per step: "track" (per-frame flow and motion filter), "flow" (keyframe edges),
+        # "stereo" (the stereo pair's matching), "two_view_depth" (the IMU mode's output depth),
+        # "ba" / "final_ba" (local and motion-only / global BA, all in), "ba_linearize" /
+        # "ba_solve" / "ba_cost" (their parts, over every BA), "loop_search", "output_depth", "imu"
+        self.timings = {"track": 0.0, "flow": 0.0, "stereo": 0.0, "two_view_depth": 0.0, "ba": 0.0, "final_ba": 0.0,
+                        "ba_linearize": 0.0, "ba_solve": 0.0, "ba_cost": 0.0, "loop_search": 0.0,
+                        "output_depth": 0.0, "imu": 0.0}
 
     @property
     def imu_aligned(self) -> bool:
@@ -131,22 +145,24 @@ class DenseSlam(ImuCoupling):
         factor; the right image for the stereo factor). Returns a TrackingEvent when the frame
         could not be integrated, else None."""
         self._n_frames += 1
+        t0 = time.perf_counter()
+        gray = self.track_view.image(to_gray(rgb))
         if not self.kfs:
-            if texture_weight(to_gray(rgb), self.grid).mean() < self.config.min_texture_fraction:
+            if texture_weight(gray, self.track_view.grid).mean() < self.config.min_texture_fraction:
                 return self._lost(frame_index, LOST_TEXTURE, "first frame has no texture")
             prior, stereo, init, depth_m = self._measurements(rgb, depth_m, right_rgb)
             d = self._fill(init, None, None)
-            self.kfs.append(_Keyframe(frame_index, timestamp_s, rgb, depth_m, prior, np.eye(4), d, stereo))
+            self.kfs.append(_Keyframe(frame_index, timestamp_s, rgb, self.view.image(rgb), gray, depth_m, prior,
+                                      np.eye(4), d, stereo))
             return None
-        t0 = time.perf_counter()
         kf = self.kfs[-1]
-        gray = to_gray(rgb)
-        tex = texture_weight(gray, self.grid)
+        tex = texture_weight(gray, self.track_view.grid)
         if np.mean(tex > 0.5) < self.config.min_texture_fraction:
             return self._lost(frame_index, LOST_TEXTURE, f"textured cells {np.mean(tex > 0.5):.2f}")
-        flow = self.flow.flow(kf.gray, gray, self._track_flow)
-        conf = pixel_confidence(kf.gray, gray, flow, None)
-        decision = motion_decision(flow, conf, self.grid.factor, self._motion_config, timestamp_s - kf.timestamp_s)
+        flow = self.flow.flow(kf.track_gray, gray, self._track_flow)
+        conf = pixel_confidence(kf.track_gray, gray, flow, None)
+        decision = motion_decision(flow, conf, self.track_view.grid.factor, self._motion_config,
+                                   timestamp_s - kf.timestamp_s)
         self.timings["track"] += time.perf_counter() - t0
         if decision.lost:
             return self._lost(frame_index, LOST_MATCHES, f"matched pixels {decision.match_fraction:.2f}")
@@ -154,7 +170,7 @@ class DenseSlam(ImuCoupling):
             self._note_stillness(timestamp_s, decision.mean_flow_grid_px * self.grid.factor)
         self._track_flow = flow
         if decision.is_keyframe:
-            return self._add_keyframe(frame_index, timestamp_s, rgb, depth_m, right_rgb, flow, conf)
+            return self._add_keyframe(frame_index, timestamp_s, rgb, gray, depth_m, right_rgb, flow, conf)
         return None
 
     def _measurements(self, rgb, depth_m, right_rgb):
@@ -174,16 +190,25 @@ class DenseSlam(ImuCoupling):
         if right_rgb is None:
             raise ValueError("DenseSlam with a stereo extrinsic needs the right image")
         t0 = time.perf_counter()
-        st = stereo_keyframe(rgb, right_rgb, self.K, self.grid, self.T_right_left, self.config.depth)
+        sv = self.stereo_view
+        st = stereo_keyframe(sv.image(rgb), sv.image(right_rgb), sv.K, sv.grid, self.T_right_left, self.config.depth)
         self.timings["stereo"] += time.perf_counter() - t0
         zero = np.zeros((self.grid.h, self.grid.w))
-        return DepthPrior(zero, zero), (st.target_uv, st.weight), st.inv_depth, st.depth_m
+        depth = sv.full_depth(st.depth_m, *rgb.shape[:2])
+        return DepthPrior(zero, zero), (st.target_uv, st.weight), st.inv_depth, depth
 
     def _lost(self, frame_index, reason, detail) -> TrackingEvent:
         event = TrackingEvent(frame_index, reason, detail)
         logger.warning("frame %d not integrated: %s (%s)", frame_index, reason, detail)
         self.events.append(event)
         return event
+
+    def _bundle_adjust(self, problem: BAProblem, config, covariance: bool, extra=None):
+        """bundle_adjust with its parts' seconds added to the timings."""
+        result = bundle_adjust(problem, config, self.config.use_schur, covariance=covariance, extra=extra)
+        for key, seconds in result.timings_s.items():
+            self.timings["ba_" + key] += seconds
+        return result
 
     # ---------------------------------------------------------------- keyframes
     def _fill(self, inv_depth: np.ndarray, src: _Keyframe | None, T_cam_world: np.ndarray | None) -> np.ndarray:
@@ -210,22 +235,23 @@ class DenseSlam(ImuCoupling):
             d[hole] = np.median(known) if known.size else 1.0
         return d
 
-    def _full_inv_depth(self, kf: _Keyframe) -> np.ndarray:
-        """(H, W) inverse depth at full resolution: the sensor's where it reads, else the BA's."""
-        H, W = kf.gray.shape
-        up = self.grid.upsample(kf.inv_depth.reshape(self.grid.h, self.grid.w), H, W)
+    def _flow_inv_depth(self, kf: _Keyframe) -> np.ndarray:
+        """Inverse depth (1/m) at the flow view's resolution: the sensor's where it reads, else the BA's."""
+        H, W = kf.flow_gray.shape
+        up = self.view.grid.upsample(kf.inv_depth.reshape(self.grid.h, self.grid.w), H, W)
         if kf.depth_m is None:
             return up.astype(np.float64)
-        valid = kf.depth_m > 0
-        return np.where(valid, 1.0 / np.where(valid, kf.depth_m, 1.0), up).astype(np.float64)
+        depth = self.view.depth(kf.depth_m)
+        valid = depth > 0
+        return np.where(valid, 1.0 / np.where(valid, depth, 1.0), up).astype(np.float64)
 
     def _measure_edges(self, a: int, b: int):
         """Flow both ways between keyframes a and b, around the current prediction."""
         t0 = time.perf_counter()
         ka, kb = self.kfs[a], self.kfs[b]
-        init_ab = induced_flow(self.K, self._full_inv_depth(ka), ka.T_cam_world, kb.T_cam_world)
-        init_ba = induced_flow(self.K, self._full_inv_depth(kb), kb.T_cam_world, ka.T_cam_world)
-        f_ab, f_ba = self.flow.estimate(ka.rgb, kb.rgb, self.grid, init_ab, init_ba)
+        init_ab = induced_flow(self.view.K, self._flow_inv_depth(ka), ka.T_cam_world, kb.T_cam_world)
+        init_ba = induced_flow(self.view.K, self._flow_inv_depth(kb), kb.T_cam_world, ka.T_cam_world)
+        f_ab, f_ba = self.flow.estimate(ka.flow_rgb, kb.flow_rgb, self.view.grid, init_ab, init_ba)
         self.edges[(a, b)] = (f_ab.target_uv.reshape(-1, 2), f_ab.weight.reshape(-1))
         self.edges[(b, a)] = (f_ba.target_uv.reshape(-1, 2), f_ba.weight.reshape(-1))
         self.timings["flow"] += time.perf_counter() - t0
@@ -257,14 +283,14 @@ class DenseSlam(ImuCoupling):
         if imu_terms is not None:
             self.R_nav_world = imu_terms.R_nav_world
 
-    def _add_keyframe(self, frame_index, timestamp_s, rgb, depth_m, right_rgb, track_flow, track_conf):
+    def _add_keyframe(self, frame_index, timestamp_s, rgb, track_gray, depth_m, right_rgb, track_flow, track_conf):
         cfg = self.config
         last = len(self.kfs) - 1
         src = self.kfs[last]
         prior, stereo, init, depth_m = self._measurements(rgb, depth_m, right_rgb)
         # motion-only BA on the tracking flow: the new pose, the last keyframe's depth fixed
-        pooled = pool_flow(track_flow, track_conf, self.grid)
-        weight = pooled.weight * texture_weight(src.gray, self.grid)
+        pooled = pool_flow(track_flow, track_conf, self.track_view.grid)
+        weight = pooled.weight * texture_weight(src.track_gray, self.track_view.grid)
         T_init, motion_terms = src.T_cam_world, None
         if cfg.constant_velocity_init and len(self.kfs) >= 2 and self.imu is None:
             prev = self.kfs[last - 1]
@@ -279,11 +305,12 @@ class DenseSlam(ImuCoupling):
                            np.array([0]), np.array([1]), pooled.target_uv.reshape(1, -1, 2), weight.reshape(1, -1),
                            np.zeros((2, self.grid.n)), np.zeros((2, self.grid.n)), np.array([False, True]),
                            np.array([False, False]))
-        result = bundle_adjust(motion, cfg.ba, cfg.use_schur, covariance=False, extra=motion_terms)
+        result = self._bundle_adjust(motion, cfg.ba, covariance=False, extra=motion_terms)
         T_new = result.problem.T_cam_world[1]
         self.timings["ba"] += time.perf_counter() - t0
         d = self._fill(init, src, T_new)
-        self.kfs.append(_Keyframe(frame_index, timestamp_s, rgb, depth_m, prior, T_new, d, stereo))
+        self.kfs.append(_Keyframe(frame_index, timestamp_s, rgb, self.view.image(rgb), track_gray, depth_m, prior,
+                                  T_new, d, stereo))
         new = len(self.kfs) - 1
         if isinstance(motion_terms, ImuTerms):
             self.kfs[new].velocity, self.kfs[new].bias = result.extra.velocities[1], result.extra.biases[1]
@@ -307,8 +334,8 @@ class DenseSlam(ImuCoupling):
             terms = self._imu_terms(active, [k in free for k in active])
             if terms is None and self.imu is not None:
                 terms = self._gyro_terms(active)
-            result = bundle_adjust(problem, replace(cfg.ba, iterations=cfg.local_iterations), cfg.use_schur,
-                                   covariance=False, extra=terms)
+            result = self._bundle_adjust(problem, replace(cfg.ba, iterations=cfg.local_iterations),
+                                         covariance=False, extra=terms)
             self._store(active, result.problem, result.extra if isinstance(terms, ImuTerms) else None)
             self.timings["ba"] += time.perf_counter() - t0
         # was the new keyframe explained?
@@ -364,24 +391,25 @@ class DenseSlam(ImuCoupling):
 
     def _two_view_depth(self, k: int) -> np.ndarray | None:
         """Full-resolution metric depth of monocular keyframe k from the keyframes on either side
-        that make the best stereo pairs with it (:mod:`mvrope.slam.two_view_depth`), fused; None
+        that make the best stereo pairs with it (:mod:`mvrope.slam.two_view_depth`, matched on the
+        stereo view), fused; None
         where no pair qualifies (the output is then the BA depth alone)."""
         kf = self.kfs[k]
         T_world_cam = [np.linalg.inv(other.T_cam_world) for other in self.kfs]
         others = [j for j in range(len(self.kfs)) if j != k]
         median_depth = float(np.median(1.0 / np.maximum(kf.inv_depth, 1e-6)))
-        depths = []
+        depths, sv = [], self.stereo_view  # matched at the stereo view's resolution
         for pick in choose_partners(T_world_cam[k], [T_world_cam[j] for j in others], median_depth):
             if pick is None:
                 continue
             j = others[pick]
             T_b_a = self.kfs[j].T_cam_world @ T_world_cam[k]
             try:
-                depths.append(two_view_depth(kf.rgb, self.kfs[j].rgb, self.K, T_b_a))
+                depths.append(two_view_depth(sv.image(kf.rgb), sv.image(self.kfs[j].rgb), sv.K, T_b_a))
             except TwoViewGeometryError as exc:
                 logger.info("keyframe %d: no two-view depth with keyframe %d (%s)", kf.frame_index,
                             self.kfs[j].frame_index, exc)
-        return fuse_two_view_depths(depths) if depths else None
+        return sv.full_depth(fuse_two_view_depths(depths), *kf.shape) if depths else None
 
     def _covariance_inflation(self) -> float:
         if self.config.covariance_inflation is not None:
@@ -405,9 +433,9 @@ class DenseSlam(ImuCoupling):
             t0 = time.perf_counter()
             problem = self._problem(members, set(range(1, n)))
             terms = self._imu_terms(members, [True] * n, True, True)
-            result = bundle_adjust(problem, replace(self.config.ba, iterations=self.config.final_iterations,
-                                                pose_tol=self.config.final_pose_tol),
-                                   self.config.use_schur, extra=terms)
+            result = self._bundle_adjust(problem, replace(self.config.ba, iterations=self.config.final_iterations,
+                                                          pose_tol=self.config.final_pose_tol),
+                                         covariance=True, extra=terms)
             self._store(members, result.problem, result.extra)
             logger.info("global BA: %d steps over %d keyframes and %d edges", result.iterations, n, len(problem.ii))
             covariance = result.pose_covariance  # free poses 1..n-1, (v, w) of T_cam_world
@@ -419,9 +447,10 @@ class DenseSlam(ImuCoupling):
                 depths = list(pool.map(self._two_view_depth, range(len(self.kfs))))
             for kf, depth_m in zip(self.kfs, depths):
                 kf.depth_m = depth_m
-            self.timings["stereo"] += time.perf_counter() - t0
+            self.timings["two_view_depth"] += time.perf_counter() - t0
         out = []
         for k, kf in enumerate(self.kfs):
+            t0 = time.perf_counter()
             T_world_cam = np.linalg.inv(kf.T_cam_world)
             cov_rel = None
             if k >= 1 and covariance is not None:
@@ -429,6 +458,7 @@ class DenseSlam(ImuCoupling):
                     covariance, k, self.kfs[k - 1].T_cam_world, kf.T_cam_world)
             out.append(SlamKeyframe(kf.frame_index, kf.timestamp_s, T_world_cam, self._output_depth(kf),
                                     kf.inv_depth.reshape(self.grid.h, self.grid.w).copy(), cov_rel))
+            self.timings["output_depth"] += time.perf_counter() - t0
         loops = tuple((self.kfs[a].frame_index, self.kfs[b].frame_index) for a, b in self.loop_edges)
         return SlamResult(tuple(out), tuple(self.events), self._n_frames, dict(self.timings),
                           self._scale_bound() if self.imu is not None else None, loops)
@@ -436,9 +466,11 @@ class DenseSlam(ImuCoupling):
     def _add_loop_edges(self):
         """Flow edges between keyframes the window never linked whose views overlap again
         (:func:`mvrope.slam.frame_graph.loop_edges`), measured around the current estimate."""
+        t0 = time.perf_counter()
         pairs = loop_edges(loop_distance_matrix(self.grid, np.stack([k.inv_depth for k in self.kfs]),
                                                 np.stack([k.T_cam_world for k in self.kfs]), self.config.graph),
                            set(self.edges), self.config.graph)
+        self.timings["loop_search"] += time.perf_counter() - t0
         for a, b in pairs:
             self._measure_edges(b, a)
         self.loop_edges = pairs
@@ -447,15 +479,19 @@ class DenseSlam(ImuCoupling):
                         ", ".join(f"{self.kfs[a].frame_index}-{self.kfs[b].frame_index}" for a, b in pairs[:5]))
 
     def _output_depth(self, kf: _Keyframe) -> np.ndarray:
-        return output_depth(kf.inv_depth.reshape(self.grid.h, self.grid.w), self.grid, kf.gray.shape, kf.depth_m,
+        return output_depth(kf.inv_depth.reshape(self.grid.h, self.grid.w), self.grid, kf.shape, kf.depth_m,
                             self.config.output_consistency_rel, self.config.output_smooth_rel)
 
 
-def run_slam(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | None = None,
-             frames: range | None = None, progress=None, scale: str = "depth") -> SlamResult:
-    """Feed a :class:`mvrope.types.Sequence`'s frames to a DenseSlam: colour plus sensor depth
-    (scale "depth"), plus the right image (scale "stereo", needs the sequence's T_left_right), or
-    colour only with the sequence's IMU (scale "imu", needs imu and T_cam_imu)."""
+FRAME_PARTS = {"depth": {"depth_m"}, "stereo": {"right_rgb"}, "imu": set()}
+"""The frame parts (besides colour) each scale factor reads (mvrope.types.Sequence.frame)."""
+
+
+def slam_for_sequence(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | None = None,
+                      scale: str = "depth") -> DenseSlam:
+    """A DenseSlam set up for a :class:`mvrope.types.Sequence` and a scale factor: "depth" (colour
+    plus sensor depth), "stereo" (plus the right image; needs T_left_right) or "imu" (colour only
+    with the sequence's IMU; needs imu and T_cam_imu). Missing parts are a one-line InputFileError."""
     from mvrope.errors import InputFileError
 
     if scale == "stereo" and sequence.T_left_right is None:
@@ -463,28 +499,41 @@ def run_slam(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | 
     if scale == "imu" and (sequence.imu is None or sequence.T_cam_imu is None):
         raise InputFileError(sequence.name, "no IMU readings or T_cam_imu (needed by --scale imu)")
     if scale == "imu":
-        slam = DenseSlam(sequence.intrinsics, config, flow, imu=sequence.imu, T_cam_imu=sequence.T_cam_imu,
+        return DenseSlam(sequence.intrinsics, config, flow, imu=sequence.imu, T_cam_imu=sequence.T_cam_imu,
                          imu_noise=ImuNoise.from_meta(sequence.meta))
-    else:
-        slam = DenseSlam(sequence.intrinsics, config, flow, sequence.T_left_right if scale == "stereo" else None)
+    return DenseSlam(sequence.intrinsics, config, flow, sequence.T_left_right if scale == "stereo" else None)
+
+
+def add_sequence_frame(slam: DenseSlam, frame, scale: str, sequence_name: str) -> TrackingEvent | None:
+    """Feed one :class:`mvrope.types.Frame` (read with FRAME_PARTS[scale]) to a SLAM made by
+    :func:`slam_for_sequence`."""
+    from mvrope.errors import InputFileError
+
+    if scale == "depth" and frame.depth_m is None:
+        raise InputFileError(sequence_name, f"frame {frame.index} has no sensor depth (needed by --scale depth)")
+    if scale == "stereo" and frame.right_rgb is None:
+        raise InputFileError(sequence_name, f"frame {frame.index} has no right image (needed by --scale stereo)")
+    if scale == "depth":
+        return slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, frame.depth_m)
+    if scale == "imu":
+        return slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb)
+    return slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, right_rgb=frame.right_rgb)
+
+
+def run_slam(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | None = None,
+             frames: range | None = None, progress=None, scale: str = "depth") -> SlamResult:
+    """Feed a :class:`mvrope.types.Sequence`'s frames to a DenseSlam (:func:`slam_for_sequence`)
+    and finish it."""
+    slam = slam_for_sequence(sequence, config, flow, scale)
     indices = list(frames if frames is not None else range(len(sequence)))
-    parts = {"depth": {"depth_m"}, "stereo": {"right_rgb"}, "imu": set()}[scale]
+    parts = FRAME_PARTS[scale]
     # the next frame is read (PNG decoding releases the GIL) while this one is tracked
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="frame-reader") as reader:
         pending = reader.submit(sequence.frame, indices[0], parts) if indices else None
         for n, index in enumerate(indices):
             frame = pending.result()
             pending = reader.submit(sequence.frame, indices[n + 1], parts) if n + 1 < len(indices) else None
-            if scale == "depth" and frame.depth_m is None:
-                raise InputFileError(sequence.name, f"frame {index} has no sensor depth (needed by --scale depth)")
-            if scale == "stereo" and frame.right_rgb is None:
-                raise InputFileError(sequence.name, f"frame {index} has no right image (needed by --scale stereo)")
-            if scale == "depth":
-                slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, frame.depth_m)
-            elif scale == "imu":
-                slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb)
-            else:
-                slam.add_frame(frame.index, frame.timestamp_s, frame.color_rgb, right_rgb=frame.right_rgb)
+            add_sequence_frame(slam, frame, scale, sequence.name)
             if progress is not None:
                 progress(n + 1, len(indices))
     return slam.finish()

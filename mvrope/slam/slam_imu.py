@@ -12,7 +12,6 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 
-from mvrope.slam.dense_ba import bundle_adjust
 from mvrope.slam.imu_alignment import align_visual_inertial, refine_inertial_only
 from mvrope.slam.imu_preintegration import preintegrate
 from mvrope.slam.imu_scale_bound import imu_scale_bound
@@ -173,9 +172,9 @@ class ImuCoupling:
             self.timings["imu"] += time.perf_counter() - t0
             logger.info("inertial-only refinement over %d keyframes: scale x %.4f", n, factor)
         t0 = time.perf_counter()
-        result = bundle_adjust(self._problem(members, set(range(1, n))),
-                               replace(self.config.ba, iterations=iterations), self.config.use_schur,
-                               covariance=False, extra=self._imu_terms(members, [True] * n, True, True))
+        result = self._bundle_adjust(self._problem(members, set(range(1, n))),
+                                     replace(self.config.ba, iterations=iterations), covariance=False,
+                                     extra=self._imu_terms(members, [True] * n, True, True))
         self._store(members, result.problem, result.extra)
         self.timings["ba"] += time.perf_counter() - t0
 

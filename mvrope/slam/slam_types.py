@@ -10,12 +10,17 @@ import numpy as np
 from mvrope.errors import MvropeError
 from mvrope.slam.dense_ba import BAConfig
 from mvrope.slam.frame_graph import FrameGraphConfig
+from mvrope.slam.grid import Grid, auto_grid_factor
 from mvrope.slam.keyframes import MotionFilterConfig
 from mvrope.slam.scale_depth import DepthPriorConfig
 
 LOST_TEXTURE = "textureless"
 LOST_MATCHES = "no-matches"
 LOST_BA = "ba-rejected"
+MIN_TRACK_WIDTH_PX = 320
+"""The tracking flow's image is halved (track_downsample None) only while it stays this wide: DIS
+on a 160 px image loses the small-preset keyframes' flow (the IMU start then gathered 9 keyframes
+in 2.4 s where it needs 10), on 320 px it tracks as well as on 640 px (ATE 0.51 / 0.54 mm)."""
 COVARIANCE_INFLATION = {"depth": 15.0, "stereo": 7.0, "imu": 15.0}
 """The BA's pose covariance treats every cell's flow as independent, but neighbouring cells'
 errors are correlated, so it is over-confident: against the generator's ground truth, the
@@ -95,7 +100,19 @@ class SlamConfig:
     start lost tracking at frame 31 (the BA settled 12 mm off, the edges' flow around that
     prediction failed, and every later frame was rejected), the prediction keeps all 60 frames
     (ATE 0.24 mm), and with depth scale it gives 0.19 mm against 0.22 mm; use_schur :
-    False solves the full BA system instead (the benchmark's baseline)."""
+    False solves the full BA system instead (the benchmark's baseline); grid_factor : full-resolution
+    pixels per BA grid cell side (None: mvrope.slam.grid.auto_grid_factor, 16 on 640x480 images,
+    8 up to 384 px wide; DROID-SLAM: 8 on its ~384 px images); flow_downsample : the keyframe
+    edges' flow is measured on the image downsampled by this factor (mvrope.slam.grid.FlowView;
+    it must divide the grid factor) and pooled onto the same cells (None: 8 flow pixels per cell);
+    track_downsample : the same for the per-frame tracking flow, the motion filter's and the new
+    keyframe's first pose, which its edges then refine (None: see downsampling_for); stereo_downsample : the same for the stereo pair's matching, whose depth is the
+    output depth at full resolution (each pixel its matched pixel's value; None: 8 px per cell).
+    Measured on a 150-frame 640x480 small-preset orbit, depth factor, 2 cores, nothing else
+    running (build: benchmarks/bench_slam_speed.py): the 1/8 grid with full-resolution flow
+    (the "reference" profile) 61 keyframes, ATE 0.63 mm, 3.1 frames/s; the 1/16 grid 35 keyframes,
+    0.54 mm, 5.6 frames/s; tracking at half resolution with it 0.51 mm, 7.1 frames/s (these
+    defaults); all flow at 8 px per cell (the "fast" profile's) 1.44 mm, 15.4 frames/s."""
 
     motion: MotionFilterConfig = field(default_factory=MotionFilterConfig)
     graph: FrameGraphConfig = field(default_factory=FrameGraphConfig)
@@ -116,7 +133,28 @@ class SlamConfig:
     covariance_inflation: float | None = None
     two_view_depth: bool = True
     constant_velocity_init: bool = True
+    grid_factor: int | None = None
+    flow_downsample: int | None = 1
+    track_downsample: int | None = None
+    stereo_downsample: int | None = None
     imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
+
+    def grid_for(self, intrinsics) -> Grid:
+        """The BA grid this configuration uses on images of these intrinsics."""
+        return Grid.from_intrinsics(intrinsics, self.grid_factor or auto_grid_factor(intrinsics.width))
+
+    def downsampling_for(self, intrinsics) -> tuple[int, int, int]:
+        """(flow, track, stereo) downsampling factors on images of these intrinsics (the None
+        fields resolved: flow and stereo 8 px per cell; tracking on the image halved down to no
+        less than MIN_TRACK_WIDTH_PX, at least the flow's)."""
+        factor = self.grid_for(intrinsics).factor
+        flow = self.flow_downsample or max(1, factor // 8)
+        track = self.track_downsample
+        if track is None:
+            track = flow
+            while 2 * track <= factor and intrinsics.width / (2 * track) >= MIN_TRACK_WIDTH_PX:
+                track *= 2
+        return flow, track, self.stereo_downsample or max(1, factor // 8)
 
     @classmethod
     def fast(cls, **changes) -> "SlamConfig":
@@ -128,10 +166,18 @@ class SlamConfig:
         keyframes/s against 4.1 / 4.4 for the default, ATE 1.41 / 1.74 mm against 1.00 / 1.04 mm,
         scale error 0.25 / 0.43 % against 0.06 / 0.21 %. Around a full circle, where loop edges
         matter most, the default without them drifts to 6.0 mm ATE against 2.1 mm with them."""
-        return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1, loop_thresh=None), **changes})
+        return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1, loop_thresh=None),
+                      "flow_downsample": None, **changes})
+
+    @classmethod
+    def reference(cls, **changes) -> "SlamConfig":
+        """The settings before the speed work of issue 17, the benchmark's baseline: the 1/8 grid
+        and full-resolution flow, tracking and stereo matching whatever the image size."""
+        return cls(**{"grid_factor": 8, "flow_downsample": 1, "track_downsample": 1, "stereo_downsample": 1,
+                      **changes})
 
 
-SLAM_PROFILES = {"accurate": SlamConfig, "fast": SlamConfig.fast}
+SLAM_PROFILES = {"accurate": SlamConfig, "fast": SlamConfig.fast, "reference": SlamConfig.reference}
 """`mvrope run --slam-profile`: the SlamConfig each profile builds."""
 
 

@@ -189,6 +189,15 @@ def _x_gradient(image: np.ndarray) -> np.ndarray:
     return np.stack([cv2.Sobel(img[..., c], cv2.CV_32F, 1, 0, ksize=3) / 8.0 for c in range(img.shape[2])], -1)
 
 
+def _channel_sum(image: np.ndarray) -> np.ndarray:
+    """(H, W, C) -> (H, W) sum over the channels, written out: numpy's reduction over a short last
+    axis is several times slower than adding the channel planes."""
+    total = image[..., 0].copy()
+    for c in range(1, image.shape[-1]):
+        total += image[..., c]
+    return total
+
+
 def _pixel_grid(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
     gx, gy = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
     return gx, gy
@@ -211,9 +220,9 @@ def refine_disparity(rgb_l: np.ndarray, rgb_r: np.ndarray, disparity_px: np.ndar
         J = -cv2.remap(IRx, mx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # d residual / d disparity
         e = warped - IL
         w = valid & (mx >= 0)
-        w = w / (1.0 + (np.abs(e).sum(-1) / config.lk_robust_dn) ** 2)
-        A = cv2.GaussianBlur((w * (J * J).sum(-1)).astype(np.float32), (0, 0), config.lk_sigma_px)
-        g = cv2.GaussianBlur((w * (J * e).sum(-1)).astype(np.float32), (0, 0), config.lk_sigma_px)
+        w = w / (1.0 + (_channel_sum(np.abs(e)) / config.lk_robust_dn) ** 2)
+        A = cv2.GaussianBlur((w * _channel_sum(J * J)).astype(np.float32), (0, 0), config.lk_sigma_px)
+        g = cv2.GaussianBlur((w * _channel_sum(J * e)).astype(np.float32), (0, 0), config.lk_sigma_px)
         step = np.clip(-g / (A + 1.0), -config.lk_max_step_px, config.lk_max_step_px)
         d = np.where(valid, d + step, 0.0).astype(np.float32)
     return np.where(valid & (d >= MIN_DISPARITY_PX), d, 0.0).astype(np.float32)
@@ -479,7 +488,7 @@ def fit_flat_regions(rgb_l: np.ndarray, rgb_r: np.ndarray, disparity_px: np.ndar
     likeness = np.exp(-np.abs(IL[P] - mean_rgb[L]).sum(1) / REGION_COLOUR_DN)
     # the check counts the edges of the left image and those of the right image where the surface
     # maps a band pixel: a wrong surface moves a face's edge off its edge in the other image
-    edge_left = np.abs(_x_gradient(rgb_l)).sum(-1).ravel()[P] > STRONG_GRADIENT_DN
+    edge_left = _channel_sum(np.abs(_x_gradient(rgb_l))).ravel()[P] > STRONG_GRADIENT_DN
 
     def alignment(theta):
         """Share of each region's strongly textured band pixels (weighted by their likeness to

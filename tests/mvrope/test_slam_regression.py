@@ -15,9 +15,8 @@ from mvrope.eval.trajectory_metrics import trajectory_metrics
 from mvrope.io.readers import read_sequence
 from mvrope.io.tum import read_tum
 from mvrope.pipeline import RunConfig, check_stages_available
-from mvrope.slam.grid import Grid
 from mvrope.slam.scale_depth import depth_prior
-from mvrope.slam.slam import LOST_TEXTURE, ImuInitializationError, run_slam
+from mvrope.slam.slam import LOST_TEXTURE, ImuInitializationError, SlamConfig, run_slam
 from mvrope.slam.imu_preintegration import ImuNoise
 from mvrope.slam.imu_scale_bound import imu_scale_bound, imu_scale_criterion
 from mvrope.types import ImuSamples
@@ -93,7 +92,7 @@ def test_slam_with_depth_factor_meets_the_issue_targets_for_trajectory_scale_and
     se3 = trajectory_metrics(gt, est, "se3")
     sim3 = trajectory_metrics(gt, est, "sim3")
     depth_err, coverage, grid_err = [], [], []
-    grid = Grid.from_intrinsics(sequence.intrinsics)
+    grid = SlamConfig().grid_for(sequence.intrinsics)
     for k in kfs:
         f = sequence.frame(k.frame_index)
         obj = (f.mask != 255) & (f.depth_gt_m > 0)
@@ -225,7 +224,7 @@ def test_every_scale_factor_is_available_with_and_without_the_nocs_oracle():
     for scale in ("depth", "stereo", "imu"):
         check_stages_available(RunConfig(oracle_nocs=True, scale=scale))
         check_stages_available(RunConfig(scale=scale))
-    with pytest.raises(ConfigError, match="slam_profile must be one of accurate, fast, got 'quick'"):
+    with pytest.raises(ConfigError, match="slam_profile must be one of accurate, fast, reference, got 'quick'"):
         RunConfig(slam_profile="quick")
 
 
@@ -253,7 +252,7 @@ on the 300-frame sequence (heavy test below; measured 0.6 %)."""
 
 
 def map_scale_ratio(sequence, result):
-    grid = Grid.from_intrinsics(sequence.intrinsics)
+    grid = SlamConfig().grid_for(sequence.intrinsics)
     ratios = []
     for k in result.keyframes:
         true = depth_prior(sequence.frame(k.frame_index).depth_gt_m, grid)
