@@ -16,7 +16,8 @@ scale factor and SLAM profile (``--profiles``; "reference" is the settings befor
 3. ``--realtime``: the SLAM fed at the recording's own rate (30 frames/s; frames pre-loaded, a live
    camera's one-frame buffer: mvrope.slam.realtime), the frames it took and dropped, its ATE;
 4. ``--memory 300,1000``: peak resident memory of ``mvrope run --scale depth`` on small-preset
-   sequences of those lengths (the same angular rate), and its growth per 100 frames;
+   sequences of those lengths at the main sequence's angular rate (longer ones circle the table
+   again), and its growth per 100 frames;
 5. the checks: >= 5 keyframes/s with every scale factor; ATE under the regression tests' limits
    (depth 1 cm, stereo 2 cm, IMU 3 cm); object depth median under 1 cm.
 
@@ -24,7 +25,8 @@ Timings are a measurement only on an otherwise idle machine: the load average is
 start and the end.
 
     python benchmarks/bench_slam_speed.py [--frames 150] [--seed 1717] [--scales depth stereo imu]
-        [--profiles reference accurate fast] [--realtime] [--memory 300,1000] [--keep DIR] [--json FILE]
+        [--profiles reference accurate fast] [--realtime] [--memory 300,1000] [--no-runs] [--keep DIR]
+        [--json FILE]
 """
 
 from __future__ import annotations
@@ -57,6 +59,23 @@ def generate(out: Path, frames: int, seed: int, sensors: list[str]) -> Path:
         subprocess.run([sys.executable, "-m", "mvrope.cli", "generate", "--out", str(out), "--scene", "small",
                         "--frames", str(frames), "--seed", str(seed), "--no-progress", "--overwrite", *sensors],
                        check=True, stdout=subprocess.DEVNULL)
+    return out
+
+
+def generate_at_rate(out: Path, frames: int, seed: int, base_frames: int) -> Path:
+    """The small preset with structured-light depth at ``frames`` frames and the angular rate it
+    has at ``base_frames`` (the sweep grows with the length: a 1,000-frame run circles the table
+    more than twice, so keyframes and loop edges grow with it)."""
+    import tomllib
+
+    from sim.config import PRESET_DIR, scene_config_from_dict
+    from sim.generator import generate_sequence
+
+    if not (out / "sequence.json").exists():
+        d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
+        d["camera"]["sweep_deg"] = d["camera"]["sweep_deg"] * frames / base_frames
+        d.update(frames=frames, seed=seed, sensors={"depth": "structure"})
+        generate_sequence(scene_config_from_dict(d), out)
     return out
 
 
@@ -132,10 +151,12 @@ def realtime_report(seq_dir: Path, scale: str, profile: str) -> dict:
     live = feed_in_real_time(stamps - stamps[0], lambda n: add_sequence_frame(slam, frames[n], scale, sequence.name))
     result = slam.finish()
     idx = [k.frame_index for k in result.keyframes]
-    ate = trajectory_metrics(sequence.T_world_cam[idx], np.stack([k.T_world_cam for k in result.keyframes]),
-                             "se3").ate_rmse_m
+    ate = None  # tracking lost for good: too few keyframes to align
+    if len(idx) >= 3:
+        ate = trajectory_metrics(sequence.T_world_cam[idx], np.stack([k.T_world_cam for k in result.keyframes]),
+                                 "se3").ate_rmse_m
     return {"fed": len(live.fed), "dropped": len(live.dropped), "max_latency_s": live.max_latency_s,
-            "keyframes": len(idx), "ate_m": ate}
+            "keyframes": len(idx), "frames_not_integrated": len(result.events), "ate_m": ate}
 
 
 def main():
@@ -147,6 +168,7 @@ def main():
                    choices=["reference", "accurate", "fast"])
     p.add_argument("--realtime", action="store_true", help="also feed the SLAM at the recording's rate")
     p.add_argument("--memory", default="", metavar="N,N", help="sequence lengths for the memory runs, e.g. 300,1000")
+    p.add_argument("--no-runs", action="store_true", help="skip the end-to-end runs (only --realtime / --memory)")
     p.add_argument("--keep", metavar="DIR", help="keep the sequences and outputs here (reused when present)")
     p.add_argument("--json", metavar="FILE", help="write every figure here")
     args = p.parse_args()
@@ -155,33 +177,34 @@ def main():
     print(f"load average at the start: {os.getloadavg()}; {os.cpu_count()} cores; output in {root}")
     seq = generate(root / f"small_{args.frames}_s{args.seed}", args.frames, args.seed, SENSOR_FLAGS)
     rows, report = {}, {"frames": args.frames, "seed": args.seed}
-    for scale in args.scales:
+    for scale in args.scales if not args.no_runs else []:
         for profile in args.profiles:
             run = run_child(seq, root / f"out_{scale}_{profile}", scale, profile)
             rows[(scale, profile)] = summarise(run, args.frames)
             r = rows[(scale, profile)]
             print(f"{scale} / {profile}: {r['keyframes']} keyframes, {r['keyframes_per_s']:.2f} keyframes/s, "
                   f"{r['frames_per_s']:.1f} frames/s, ATE {fmt(r['ate_m'], 1e3)} mm", flush=True)
-    print_speed_table(rows)
-    print_step_table(rows)
+    if rows:
+        print_speed_table(rows)
+        print_step_table(rows)
     report["runs"] = {f"{s}/{p}": r for (s, p), r in rows.items()}
     if args.realtime:
         report["realtime"] = {}
         print("\nfed at the recording's rate (30 frames/s, frames pre-loaded)")
-        print("| scale | profile | frames taken | dropped | max latency s | ATE mm |")
-        print("|---|---|---|---|---|---|")
+        print("| scale | profile | frames taken | dropped | not integrated | keyframes | max latency s | ATE mm |")
+        print("|---|---|---|---|---|---|---|---|")
         for scale in args.scales:
             for profile in [p for p in args.profiles if p != "reference"]:
                 rt = realtime_report(seq, scale, profile)
                 report["realtime"][f"{scale}/{profile}"] = rt
-                print(f"| {scale} | {profile} | {rt['fed']} | {rt['dropped']} | {rt['max_latency_s']:.2f} | "
-                      f"{fmt(rt['ate_m'], 1e3)} |")
+                print(f"| {scale} | {profile} | {rt['fed']} | {rt['dropped']} | {rt['frames_not_integrated']} | "
+                      f"{rt['keyframes']} | {rt['max_latency_s']:.2f} | {fmt(rt['ate_m'], 1e3)} |", flush=True)
     if args.memory:
         report["memory"] = {}
         lengths = [int(x) for x in args.memory.split(",")]
         print("\npeak resident memory of mvrope run --scale depth (accurate profile)")
         for n in lengths:
-            mem_seq = generate(root / f"small_{n}_s{args.seed}_depth", n, args.seed, ["--depth-sensor", "structure"])
+            mem_seq = generate_at_rate(root / f"small_{n}_s{args.seed}_rate{args.frames}", n, args.seed, args.frames)
             run = run_child(mem_seq, root / f"out_memory_{n}", "depth", "accurate")
             report["memory"][n] = {"peak_rss_mb": run["peak_rss_mb"], "wall_s": run["wall_s"],
                                    "keyframes": run["metrics"]["n_keyframes"]}
@@ -197,7 +220,8 @@ def main():
     for (scale, profile), r in rows.items():
         if profile == "reference":
             continue
-        checks[f"{scale}/{profile} >= {GOAL_KEYFRAMES_PER_S:g} keyframes/s"] = r["keyframes_per_s"] >= GOAL_KEYFRAMES_PER_S
+        rate_ok = r["keyframes_per_s"] >= GOAL_KEYFRAMES_PER_S
+        checks[f"{scale}/{profile} >= {GOAL_KEYFRAMES_PER_S:g} keyframes/s"] = rate_ok
         checks[f"{scale}/{profile} ATE < {ATE_LIMIT_M[scale] * 100:g} cm"] = (r["ate_m"] or np.inf) < ATE_LIMIT_M[scale]
         checks[f"{scale}/{profile} object depth < 1 cm"] = (r["object_depth_median_m"] or np.inf) < OBJECT_DEPTH_LIMIT_M
     for name, ok in checks.items():

@@ -52,7 +52,8 @@ from mvrope.types import ImuSamples, Intrinsics
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["DenseSlam", "run_slam", "slam_for_sequence", "add_sequence_frame", "FRAME_PARTS", "SlamConfig", "ImuSlamConfig", "SLAM_PROFILES", "SlamKeyframe", "SlamResult",
+__all__ = ["DenseSlam", "run_slam", "slam_for_sequence", "add_sequence_frame", "FRAME_PARTS", "SlamConfig",
+           "ImuSlamConfig", "SLAM_PROFILES", "SlamKeyframe", "SlamResult",
            "TrackingEvent", "ImuInitializationError", "LOST_TEXTURE", "LOST_MATCHES", "LOST_BA",
            "COVARIANCE_INFLATION"]
 

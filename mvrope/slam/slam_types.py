@@ -106,13 +106,17 @@ class SlamConfig:
     edges' flow is measured on the image downsampled by this factor (mvrope.slam.grid.FlowView;
     it must divide the grid factor) and pooled onto the same cells (None: 8 flow pixels per cell);
     track_downsample : the same for the per-frame tracking flow, the motion filter's and the new
-    keyframe's first pose, which its edges then refine (None: see downsampling_for); stereo_downsample : the same for the stereo pair's matching, whose depth is the
-    output depth at full resolution (each pixel its matched pixel's value; None: 8 px per cell).
-    Measured on a 150-frame 640x480 small-preset orbit, depth factor, 2 cores, nothing else
-    running (build: benchmarks/bench_slam_speed.py): the 1/8 grid with full-resolution flow
-    (the "reference" profile) 61 keyframes, ATE 0.63 mm, 3.1 frames/s; the 1/16 grid 35 keyframes,
-    0.54 mm, 5.6 frames/s; tracking at half resolution with it 0.51 mm, 7.1 frames/s (these
-    defaults); all flow at 8 px per cell (the "fast" profile's) 1.44 mm, 15.4 frames/s."""
+    keyframe's first pose, which its edges then refine (None: see downsampling_for);
+    stereo_downsample : the same for the stereo pair's matching and the IMU mode's two-view depth,
+    whose depth is the output depth at full resolution (each pixel its matched pixel's value;
+    None: 8 px per cell).
+    Measured on a 150-frame 640x480 small-preset orbit, the SLAM alone, depth factor, 2 cores,
+    nothing else running: the 1/8 grid with full-resolution flow (the "reference" profile) 61
+    keyframes, ATE 0.63 mm, 3.1 frames/s; the 1/16 grid 35 keyframes, 0.54 mm, 5.6 frames/s;
+    tracking at half resolution with it 0.51 mm, 7.1 frames/s (these defaults); tracking at a
+    quarter 0.53 mm but 20 % slower (the edges' flow then starts further off); all flow at 8 px
+    per cell (the "fast" profile's) 1.44 mm, 15.4 frames/s. End to end:
+    benchmarks/bench_slam_speed.py."""
 
     motion: MotionFilterConfig = field(default_factory=MotionFilterConfig)
     graph: FrameGraphConfig = field(default_factory=FrameGraphConfig)

@@ -228,7 +228,7 @@ def test_every_scale_factor_is_available_with_and_without_the_nocs_oracle():
         RunConfig(slam_profile="quick")
 
 
-def test_mvrope_run_with_depth_scale_writes_the_slam_keyframe_trajectory(sequence_path, sequence, tmp_path):
+def test_mvrope_run_with_depth_scale_writes_the_slam_keyframe_trajectory(sequence_path, sequence, result, tmp_path):
     out = tmp_path / "out"
     assert mvrope_main(["run", str(sequence_path), "--out", str(out), "--scale", "depth", "--oracle", "nocs",
                         "--no-progress"]) == 0
@@ -239,6 +239,14 @@ def test_mvrope_run_with_depth_scale_writes_the_slam_keyframe_trajectory(sequenc
     assert metrics["config"]["scale"] == "depth" and not metrics["config"]["oracle_poses"]
     assert metrics["config"]["slam_profile"] == "accurate"
     assert metrics["objects_summary"]["n_matched"] >= 1
+    # the output depth's object error, as metrics.json reports it, against the same SLAM's keyframes
+    # scored here (the run is deterministic: the same numbers by two paths)
+    errors = np.concatenate([np.abs(k.depth_m - f.depth_gt_m)[(f.mask != 255) & (f.depth_gt_m > 0) & (k.depth_m > 0)]
+                             for k in result.keyframes for f in [sequence.frame(k.frame_index)]])
+    reported = metrics["slam"]["object_depth_error"]
+    assert reported["median_m"] == pytest.approx(np.median(errors), abs=1e-9)
+    assert reported["p90_m"] == pytest.approx(np.percentile(errors, 90), abs=1e-9) and reported["p90_m"] > 0
+    assert abs(metrics["trajectory"]["scale_error_rel"]) < MAP_SCALE_REL  # issue 6's 1 % metric scale
 
 
 STEREO_ATE_M = 0.02
