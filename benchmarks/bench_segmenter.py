@@ -85,7 +85,7 @@ def main() -> None:
           f"NOCS on given masks {1000 * np.median(predict_s):.0f} ms median")
     if args.json:
         Path(args.json).write_text(json.dumps({
-            "checkpoint": predictor.source, "n_views": len(views), "mask_ap": masks,
+            "checkpoint": predictor.source, "test": str(args.test), "n_views": len(views), "mask_ap": masks,
             "nocs_predicted_masks": with_predicted, "nocs_gt_masks": with_gt,
             "segment_and_predict_ms": 1000 * float(np.median(segment_s)),
             "predict_ms": 1000 * float(np.median(predict_s))}, indent=1))

@@ -97,14 +97,8 @@ def test_tum_recording_with_a_mask_folder_runs_the_whole_pipeline(recording, cap
 
 PREDICTED_CENTRE_ERROR_M = CENTRE_ERROR_M
 """With no masks at all the shipped segmentation head finds the objects: every generated one within
-the same 10 cm of a fused object. Measured: bowl 3.8 mm, bottle 3.4 mm, can 11 mm, camera 15 mm (the
-checkpoint before: 2.3, 4.9, 11, 29 mm)."""
-SEGMENTER_CLASSES = pytest.mark.xfail(strict=True, reason=(
-    "the shipped segmentation head finds every object here but names the can a bottle (mask AP50 for "
-    "cans 14.4 on 400 held-out views, benchmarks/bench_segmenter.py; the checkpoint before also named "
-    "the camera a laptop)"))
-
-
+the same 10 cm of a fused object. Measured: bowl 3.3 mm, bottle 3.9 mm, can 5.0 mm, camera 14 mm (the
+checkpoints before: 3.8, 3.4, 11, 15 mm and 2.3, 4.9, 11, 29 mm)."""
 @pytest.fixture(scope="module")
 def predicted_run(recording):
     root, tum, _ = recording
@@ -122,7 +116,8 @@ def test_tum_recording_without_masks_runs_on_the_shipped_segmenter(predicted_run
     assert all(d < PREDICTED_CENTRE_ERROR_M for d, _, _ in nearest), nearest
 
 
-@SEGMENTER_CLASSES
 def test_the_shipped_segmenter_names_every_object_of_the_recording_rightly(predicted_run):
+    """The shipped head names the bowl, bottle, can and camera rightly (earlier checkpoints read the
+    can as a bottle, can mask AP50 14.4 on 400 held-out views; this one 21.1, bench_segmenter.py)."""
     _, nearest = predicted_run
     assert all(found == true for _, found, true in nearest), nearest
