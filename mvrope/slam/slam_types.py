@@ -169,7 +169,11 @@ class SlamConfig:
         (benchmarks/bench_slam.py, depth factor, orbit / hand-held, 2 cores, same run): 5.2 / 6.4
         keyframes/s against 4.1 / 4.4 for the default, ATE 1.41 / 1.74 mm against 1.00 / 1.04 mm,
         scale error 0.25 / 0.43 % against 0.06 / 0.21 %. Around a full circle, where loop edges
-        matter most, the default without them drifts to 6.0 mm ATE against 2.1 mm with them."""
+        matter most, the default without them drifts to 6.0 mm ATE against 2.1 mm with them. The
+        edges' flow is also measured at 8 px per cell (flow_downsample None: the same as the
+        default up to 384 px wide, half resolution on 640x480): on the 150-frame 640x480 orbit of
+        benchmarks/bench_slam_speed.py, mvrope run end to end, 10.6 frames/s against 5.9 (depth),
+        5.5 / 4.2 (stereo), 4.5 / 3.4 (IMU), ATE 1.00 / 0.23 mm with depth."""
         return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1, loop_thresh=None),
                       "flow_downsample": None, **changes})
 
