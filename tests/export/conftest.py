@@ -10,20 +10,9 @@ readout (fast to render), and a stereo pair.
 import pytest
 
 from mvrope.cli import main as mvrope_main
+from tiny_scene import tiny_scene_toml
 
-SCENE_TOML = """
-seed = 23
-frames = {frames}
-[objects]
-count = [3, 4]
-[camera]
-width = 160
-height = 120
-fx = 140.0
-fy = 138.0
-cx = 81.5
-cy = 58.25
-"""
+
 
 FISHEYE_CAMERA = """
 [sensors.camera]
@@ -50,7 +39,7 @@ def generated(tmp_path_factory):
             frames, extra_toml, flags = SEQUENCES[name]
             root = tmp_path_factory.mktemp(f"export-{name}")
             scene = root / "scene.toml"
-            scene.write_text(SCENE_TOML.format(frames=frames) + extra_toml)
+            scene.write_text(tiny_scene_toml(23, frames) + extra_toml)
             out = root / "seq"
             assert mvrope_main(["generate", "--out", str(out), "--scene", str(scene), "--no-progress", *flags]) == 0
             made[name] = out

@@ -9,23 +9,9 @@ import rerun.chunk
 
 from mvrope.cli import main as mvrope_main
 from mvrope.io.sequence_folder import SequenceFolder
+from tiny_scene import tiny_scene_toml
 
-SCENE_TOML = """
-seed = 21
-frames = 6
-[objects]
-count = [3, 4]
-[camera]
-width = 160
-height = 120
-fx = 140.0
-fy = 138.0
-cx = 81.5
-cy = 58.25
-[sensors]
-depth = "structure"
-imu = "euroc"
-"""
+SCENE_TOML = tiny_scene_toml(21, 6, extra='[sensors]\ndepth = "structure"\nimu = "euroc"\n')
 SEQUENCE_ENTITIES = {"/world", "/world/camera", "/world/camera/image", "/world/camera/image/rgb",
                      "/world/camera/image/depth", "/world/camera/image/mask", "/world/camera/image/nocs",
                      "/world/points", "/world/gt/trajectory", *(f"/imu/{s}/{a}" for s in ("gyro", "accel") for a in "xyz")}

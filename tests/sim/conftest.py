@@ -3,22 +3,9 @@
 import pytest
 
 from sim.config import load_scene_config
+from tiny_scene import tiny_scene_toml
 
-TINY_SCENE_TOML = """
-seed = 31
-frames = 2
-[objects]
-count = [2, 3]
-[camera]
-width = 160
-height = 120
-fx = 140.0
-fy = 138.0
-cx = 81.5
-cy = 58.25
-[sensors]
-stereo = true
-"""
+TINY_SCENE_TOML = tiny_scene_toml(31, 2, (2, 3), "[sensors]\nstereo = true\n")
 """Two frames of a 160 x 120 stereo scene (fx != fy, off-centre principal point) for the camera
 effects' end-to-end tests."""
 

@@ -20,6 +20,7 @@ from sim.sensors import CameraModel, SensorRig, sensor_rng
 from sim.sensors.camera_model import (CAMERA_MODEL_NAMES, CAMERA_PRESETS, IDEAL_CAMERA, RENDER_GAMMA,
                                       CameraModelParams, apply_camera_model, jpeg_round_trip)
 from sim.sensors.config import CameraTable, SensorsConfig
+from tiny_scene import tiny_scene_toml
 
 VARIANCE_REL_TOL = 0.05
 """Measured noise variance against the prediction; issue 15 asks for 10 %, this holds to 5 %. The
@@ -230,21 +231,7 @@ def test_camera_option_sets_the_model_and_ideal_drops_the_overrides(tmp_path):
 
 # ----------------------------------------------------------------------------- through the generator
 
-SCENE_TOML = """
-seed = 31
-frames = 2
-[objects]
-count = [2, 3]
-[camera]
-width = 160
-height = 120
-fx = 140.0
-fy = 138.0
-cx = 81.5
-cy = 58.25
-[sensors]
-stereo = true
-"""
+SCENE_TOML = tiny_scene_toml(31, 2, (2, 3), "[sensors]\nstereo = true\n")
 PHOTOMETRIC_ONLY = {"exposure_s": 0.0, "readout_s": 0.0, "time_offset_s": 0.0, "timestamp_jitter_s": 0.0,
                     "vignetting": 0.0, "auto_exposure": False, "distortion_model": "none", "distortion_coeffs": ()}
 """The D435's motion blur, rolling shutter, clock, vignetting, auto-exposure and lens off (their own test

@@ -17,6 +17,7 @@ from sim.optical_flow import NO_SURFACE, OCCLUDED, OUT_OF_VIEW, VISIBLE, FlowCam
 from sim.render.lens_warp import LensWarp
 from sim.render.scene_renderer import SceneRenderer
 from sim.sensors.camera_model import CAMERA_PRESETS
+from tiny_scene import tiny_scene_toml
 
 CAMERA = Intrinsics(280.0, 276.0, 161.5, 118.25, 320, 240)  # fx != fy, off-centre principal point
 FLOW_TOL_PX = 0.05
@@ -286,21 +287,7 @@ def test_flow_and_normals_pngs_round_trip_at_their_resolution(tmp_path):
         read_normals_png(tmp_path / "none.png")
 
 
-GT_SCENE_TOML = """
-seed = 21
-frames = 24
-[objects]
-count = [3, 4]
-[camera]
-width = 160
-height = 120
-fx = 140.0
-fy = 138.0
-cx = 81.5
-cy = 58.25
-[render]
-ground_truth = ["flow", "normals"]
-"""
+GT_SCENE_TOML = tiny_scene_toml(21, 24, extra='[render]\nground_truth = ["flow", "normals"]\n')
 
 
 @pytest.mark.parametrize("camera", ["ideal", "d435"])

@@ -18,6 +18,7 @@ from sim.config import load_scene_config, scene_config_from_dict
 from sim.generator import generate_sequence
 from sim.sensors import DEPTH_MODELS, ImuParams
 from sim.sensors.config import DepthParamsTable, ImuParamsTable
+from tiny_scene import tiny_scene_toml
 
 PHOTOMETRIC_TOL_DN = 2.0
 """Right image warped onto the left with the left's exact depth and T_left_right: median absolute
@@ -27,19 +28,7 @@ RANGE_FLIP_M = 0.05
 validity difference between two noise scales: all within 5 cm of the 0.5 m or 3.86 m limit
 (measured: 0.6 % of the pixels, at most 3.3 cm away)."""
 
-SCENE_TOML = """
-seed = 21
-frames = 3
-[objects]
-count = [3, 4]
-[camera]
-width = 160
-height = 120
-fx = 140.0
-fy = 138.0
-cx = 81.5
-cy = 58.25
-"""
+SCENE_TOML = tiny_scene_toml(21, 3)
 
 
 @pytest.fixture(scope="module")
