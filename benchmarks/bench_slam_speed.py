@@ -38,6 +38,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -46,35 +47,27 @@ GOAL_KEYFRAMES_PER_S = 5.0
 ATE_LIMIT_M = {"depth": 0.01, "stereo": 0.02, "imu": 0.03}
 """The regression tests' ATE limits per scale factor (tests/mvrope/test_slam_regression.py)."""
 OBJECT_DEPTH_LIMIT_M = 0.01
-SENSOR_FLAGS = ["--depth-sensor", "structure", "--stereo", "--imu", "euroc"]
+SENSORS = {"depth": "structure", "stereo": True, "imu": "euroc"}
+"""Every scale factor's sensor in one recording (as bench_pipeline.py and the demo record it)."""
 SLAM_STEPS = ("track", "flow", "stereo", "two_view_depth", "ba_linearize", "ba_solve", "ba_cost", "loop_search",
               "output_depth", "imu")
 PIPELINE_STAGES = ("load", "registration", "association", "pose_graph_incremental", "pose_graph_batch")
 
 
-def generate(out: Path, frames: int, seed: int, sensors: list[str]) -> Path:
-    """The small preset at ``frames`` frames (its 120-frame sweep stretched: the same path, slower
-    for more frames, as the issue's 150-frame sequence) with the given sensor flags."""
-    if not (out / "sequence.json").exists():
-        subprocess.run([sys.executable, "-m", "mvrope.cli", "generate", "--out", str(out), "--scene", "small",
-                        "--frames", str(frames), "--seed", str(seed), "--no-progress", "--overwrite", *sensors],
-                       check=True, stdout=subprocess.DEVNULL)
-    return out
-
-
-def generate_at_rate(out: Path, frames: int, seed: int, base_frames: int) -> Path:
-    """The small preset with structured-light depth at ``frames`` frames and the angular rate it
-    has at ``base_frames`` (the sweep grows with the length: a 1,000-frame run circles the table
-    more than twice, so keyframes and loop edges grow with it)."""
-    import tomllib
-
+def generate(out: Path, frames: int, seed: int, sensors: dict, base_frames: int | None = None) -> Path:
+    """The small preset at ``frames`` frames with the given ``[sensors]`` table (kept when
+    present). Without ``base_frames`` its 120-degree sweep is stretched over the frames (the same
+    path, slower for more frames, as the issue's 150-frame sequence); with it, the sweep keeps the
+    angular rate it has at ``base_frames`` (a 1,000-frame run circles the table more than twice,
+    so keyframes and loop edges grow with the length)."""
     from sim.config import PRESET_DIR, scene_config_from_dict
     from sim.generator import generate_sequence
 
     if not (out / "sequence.json").exists():
         d = tomllib.loads((PRESET_DIR / "small.toml").read_text())
-        d["camera"]["sweep_deg"] = d["camera"]["sweep_deg"] * frames / base_frames
-        d.update(frames=frames, seed=seed, sensors={"depth": "structure"})
+        if base_frames is not None:
+            d["camera"]["sweep_deg"] = d["camera"]["sweep_deg"] * frames / base_frames
+        d.update(frames=frames, seed=seed, sensors=dict(sensors))
         generate_sequence(scene_config_from_dict(d), out)
     return out
 
@@ -175,7 +168,7 @@ def main():
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_slam_speed_"))
     root.mkdir(parents=True, exist_ok=True)
     print(f"load average at the start: {os.getloadavg()}; {os.cpu_count()} cores; output in {root}")
-    seq = generate(root / f"small_{args.frames}_s{args.seed}", args.frames, args.seed, SENSOR_FLAGS)
+    seq = generate(root / f"small_{args.frames}_s{args.seed}", args.frames, args.seed, SENSORS)
     rows, report = {}, {"frames": args.frames, "seed": args.seed}
     for scale in args.scales if not args.no_runs else []:
         for profile in args.profiles:
@@ -204,7 +197,8 @@ def main():
         lengths = [int(x) for x in args.memory.split(",")]
         print("\npeak resident memory of mvrope run --scale depth (accurate profile)")
         for n in lengths:
-            mem_seq = generate_at_rate(root / f"small_{n}_s{args.seed}_rate{args.frames}", n, args.seed, args.frames)
+            mem_seq = generate(root / f"small_{n}_s{args.seed}_rate{args.frames}", n, args.seed,
+                               {"depth": "structure"}, base_frames=args.frames)
             run = run_child(mem_seq, root / f"out_memory_{n}", "depth", "accurate")
             report["memory"][n] = {"peak_rss_mb": run["peak_rss_mb"], "wall_s": run["wall_s"],
                                    "keyframes": run["metrics"]["n_keyframes"]}

@@ -40,8 +40,9 @@ def register(sub) -> None:
                         "the SLAM picks its own keyframes by flow magnitude")
     p.add_argument("--slam-profile", choices=("accurate", "fast", "reference"), default="accurate",
                    help="SLAM settings: accurate (default), fast (flow at 8 px per grid cell and fewer "
-                        "flow edges: ~2.5x the keyframes/s, ATE ~2 mm more on the small preset) or "
-                        "reference (the settings before issue 17: 1/8 grid, full-resolution flow)")
+                        "flow edges: 1.3-1.8x the keyframes/s end to end, ATE ~1 mm more on the small "
+                        "preset at 640x480) or reference (the settings before issue 17: 1/8 grid, "
+                        "full-resolution flow)")
     p.add_argument("--checkpoint", metavar="CKPT", help="NOCS predictor checkpoint (default: the shipped one)")
     p.add_argument("--nocs-gt", metavar="DIR",
                    help="NOCS REAL275/CAMERA scene: the release's ground-truth pickles (e.g. gts/real_test), "

@@ -108,7 +108,6 @@ class DenseSlam(ImuCoupling):
         self._pims: dict[tuple[int, int], object] = {}
         self.intrinsics = intrinsics
         self.T_right_left = None if T_left_right is None else np.linalg.inv(T_left_right)
-        self.K = intrinsics.K
         self.grid = config.grid_for(intrinsics)
         flow_ds, track_ds, stereo_ds = config.downsampling_for(intrinsics)
         self.view = FlowView.for_grid(intrinsics, self.grid, flow_ds)
