@@ -29,6 +29,7 @@ import numpy as np
 
 from mvrope.errors import ConfigError, InputFileError
 from mvrope.eval.depth_errors import ObjectDepthErrors
+from mvrope.io.frame_prefetch import prefetched_frames
 from mvrope.io.mask_folder import MaskFolder
 from mvrope.io.nocs_results import NocsResult
 from mvrope.objects.fusion import FusionConfig, ObjectFusion, nocs_results
@@ -206,13 +207,25 @@ def run_slam_stage(sequence: Sequence, config: RunConfig, progress: Callable[[in
     return result
 
 
+def keyframe_parts(config: RunConfig) -> frozenset[str]:
+    """The frame parts (mvrope.types.FRAME_PARTS) the object stage reads of a keyframe: its
+    ground truth (instances, pose, mask and noiseless depth, for scoring and the depth errors),
+    the NOCS map with oracle_nocs, the sensor depth on the oracle-pose path; never the right image."""
+    parts = {"instances", "T_world_cam", "mask", "depth_gt_m"}
+    if config.oracle_nocs:
+        parts.add("nocs")
+    if config.oracle_poses and not config.oracle_depth:
+        parts.add("depth_m")
+    return frozenset(parts)
+
+
 def slam_keyframes(sequence: Sequence, config: RunConfig, slam,
                    stage: NocsStage | None = None) -> Iterator[tuple[Keyframe, Frame]]:
     """Keyframes from a result of :func:`run_slam_stage` (poses in the first keyframe's frame,
     metric depth, pose covariances); masks and NOCS maps as the config asks."""
     stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence), sequence)
-    for k, skf in enumerate(slam.keyframes):
-        frame = sequence.frame(skf.frame_index)
+    frames = prefetched_frames(sequence, [skf.frame_index for skf in slam.keyframes], keyframe_parts(config))
+    for k, (skf, frame) in enumerate(zip(slam.keyframes, frames)):
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else skf.depth_m)
         labels = stage.labels(frame, sequence, depth)
@@ -228,8 +241,8 @@ def oracle_keyframes(sequence: Sequence, config: RunConfig,
     check_stages_available(config)
     stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence), sequence)
     sigma2 = ORACLE_POSE_SIGMA ** 2
-    for k, index in enumerate(keyframe_frame_indices(len(sequence), config.keyframe_every)):
-        frame = sequence.frame(index)
+    indices = keyframe_frame_indices(len(sequence), config.keyframe_every)
+    for k, (index, frame) in enumerate(zip(indices, prefetched_frames(sequence, indices, keyframe_parts(config)))):
         T_world_cam = _require(frame.T_world_cam, "ground-truth camera pose", frame, sequence)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else _require(frame.depth_m, "sensor depth", frame, sequence))

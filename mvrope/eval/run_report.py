@@ -47,9 +47,16 @@ def project_box(T_cam_obj_sim3: np.ndarray, nocs_extents: np.ndarray, K: np.ndar
     return uv[:, :2] / uv[:, 2:3]
 
 
+def box_polyline(uv: np.ndarray) -> np.ndarray:
+    """(3 x 12, 2) the 12 edges of a projected box (8, 2) as one polyline: each edge's two ends,
+    then a NaN row that breaks the line (one matplotlib artist per box instead of twelve)."""
+    ends = np.asarray(uv, dtype=np.float64)[np.asarray(BOX_EDGES)]           # (12, 2 ends, 2)
+    return np.concatenate([ends, np.full((len(BOX_EDGES), 1, 2), np.nan)], axis=1).reshape(-1, 2)
+
+
 def _draw_box(ax, uv: np.ndarray, color, scale: float, style: str = "-") -> None:
-    for a, b in BOX_EDGES:
-        ax.plot(scale * uv[[a, b], 0], scale * uv[[a, b], 1], style, color=color, linewidth=1.0)
+    line = scale * box_polyline(uv)
+    ax.plot(line[:, 0], line[:, 1], style, color=color, linewidth=1.0)
 
 
 def _ap_panels(axes, evaluation, style: str, label_suffix: str) -> None:
@@ -83,8 +90,12 @@ def report_png(result: RunResult, evaluation: RunEvaluation, K: np.ndarray | Non
     metrics = evaluation.metrics
     sheet = sorted(keyframe_images.items()) if keyframe_images and K is not None else []
     n_rows = 3 if sheet else 2
-    fig = plt.figure(figsize=(15, 4.3 * n_rows), constrained_layout=True)
-    grid = fig.add_gridspec(n_rows, 3)
+    # a fixed layout (inches): matplotlib's constrained layout looked the same and took 0.6 s of the 1.2
+    heights = [4.3, 4.3, 3.0][:n_rows]
+    height = sum(heights) + 0.6
+    fig = plt.figure(figsize=(15, height))
+    grid = fig.add_gridspec(n_rows, 3, left=0.05, right=0.99, bottom=0.1 / height if sheet else 0.8 / height,
+                            top=1 - 0.6 / height, wspace=0.2, hspace=0.45, height_ratios=heights)
     try:
         ax = fig.add_subplot(grid[0, 0])
         T_align = evaluation.T_align
@@ -130,7 +141,7 @@ def report_png(result: RunResult, evaluation: RunEvaluation, K: np.ndarray | Non
                 ax.set_axis_off()
 
         if sheet:
-            sub = grid[2, :].subgridspec(1, len(sheet))
+            sub = grid[2, :].subgridspec(1, len(sheet), wspace=0.03)
             for i, (position, image) in enumerate(sheet):
                 ax = fig.add_subplot(sub[0, i])
                 scale = min(1.0, 320.0 / image.shape[1])  # thumbnails at most 320 px wide
@@ -156,7 +167,7 @@ def report_png(result: RunResult, evaluation: RunEvaluation, K: np.ndarray | Non
                 ax.set_axis_off()
                 ax.set_title(f"keyframe {position} (frame {int(result.frame_indices[position])})", fontsize=8)
         fig.suptitle(f"{Path(result.sequence_name).name}: {len(result.frame_indices)} keyframes, "
-                     f"{len(result.objects)} objects")
+                     f"{len(result.objects)} objects", y=1 - 0.08 / height, va="top")
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=dpi)
     finally:
@@ -166,4 +177,4 @@ def report_png(result: RunResult, evaluation: RunEvaluation, K: np.ndarray | Non
 
 def keyframe_thumbnails(sequence, result: RunResult, positions: Sequence[int]) -> dict[int, np.ndarray]:
     """Colour images (H, W, 3) uint8 of the run's keyframes at ``positions``, read from ``sequence``."""
-    return {p: sequence.frame(int(result.frame_indices[p])).color_rgb for p in positions}
+    return {p: sequence.frame(int(result.frame_indices[p]), parts=frozenset()).color_rgb for p in positions}

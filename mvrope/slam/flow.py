@@ -22,6 +22,10 @@ import numpy as np
 
 from mvrope.slam.grid import Grid
 
+DIS_PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+               "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+"""OpenCV's DIS presets by name (SlamConfig.track_flow_preset)."""
+
 FB_SIGMA_PX = 0.75
 """Forward-backward inconsistency (full-res px) at which the confidence falls to 1/e; DIS at this
 resolution is consistent to ~0.3 px where it is right, occlusions give several px."""
@@ -140,13 +144,15 @@ def _dis_flow(dis, gray_i: np.ndarray, gray_j: np.ndarray, init_ij: np.ndarray |
 
 class DisFlowEstimator:
     """OpenCV DIS flow in both directions with forward-backward, photometric and texture
-    confidence. preset : cv2.DISOPTICAL_FLOW_PRESET_{ULTRAFAST, FAST, MEDIUM}."""
+    confidence. preset : cv2.DISOPTICAL_FLOW_PRESET_{ULTRAFAST, FAST, MEDIUM} of the keyframe
+    edges; track_preset : that of the per-frame tracking flow (:meth:`flow`; None: ``preset``)."""
 
-    def __init__(self, preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM):
+    def __init__(self, preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM, track_preset: int | None = None):
         # one DIS instance per direction: the two directions of a pair run on two threads
         # (OpenCV releases the GIL; the results are the same as run one after the other)
         self._dis = cv2.DISOpticalFlow_create(preset)
         self._dis_back = cv2.DISOpticalFlow_create(preset)
+        self._dis_track = self._dis if track_preset is None else cv2.DISOpticalFlow_create(track_preset)
         self._pool: ThreadPoolExecutor | None = None
 
     def _executor(self) -> ThreadPoolExecutor:
@@ -158,7 +164,7 @@ class DisFlowEstimator:
         """(H, W, 2) float32 flow i->j (px). With ``init_ij``, DIS measures only the residual r
         between i and j warped by the prediction, and f(x) = r(x) + init(x + r(x)), so large
         motions and repeated texture do not alias."""
-        return _dis_flow(self._dis, gray_i, gray_j, init_ij)
+        return _dis_flow(self._dis_track, gray_i, gray_j, init_ij)
 
     def _both_flows(self, gi: np.ndarray, gj: np.ndarray, init_ij, init_ji):
         back = self._executor().submit(_dis_flow, self._dis_back, gj, gi, init_ji)

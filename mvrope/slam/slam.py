@@ -31,7 +31,8 @@ from dataclasses import replace
 import numpy as np
 
 from mvrope.slam.dense_ba import BAProblem, bundle_adjust, reproject
-from mvrope.slam.flow import DisFlowEstimator, FlowEstimator, induced_flow, pixel_confidence, pool_flow, \
+from mvrope.io.frame_prefetch import prefetched_frames
+from mvrope.slam.flow import DIS_PRESETS, DisFlowEstimator, FlowEstimator, induced_flow, pixel_confidence, pool_flow, \
     texture_weight, to_gray
 from mvrope.slam.frame_graph import frame_distance, loop_distance_matrix, loop_edges, new_keyframe_neighbours
 from mvrope.slam.grid import FlowView
@@ -116,7 +117,7 @@ class DenseSlam(ImuCoupling):
         self.config = config
         self._motion_config = config.motion if imu is None or config.motion.max_interval_s is not None \
             else replace(config.motion, max_interval_s=config.imu.max_keyframe_interval_s)
-        self.flow = flow if flow is not None else DisFlowEstimator()
+        self.flow = flow if flow is not None else DisFlowEstimator(track_preset=DIS_PRESETS[config.track_flow_preset])
         self.kfs: list[_Keyframe] = []
         self.edges: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self.events: list[TrackingEvent] = []
@@ -526,14 +527,8 @@ def run_slam(sequence, config: SlamConfig = SlamConfig(), flow: FlowEstimator | 
     and finish it."""
     slam = slam_for_sequence(sequence, config, flow, scale)
     indices = list(frames if frames is not None else range(len(sequence)))
-    parts = FRAME_PARTS[scale]
-    # the next frame is read (PNG decoding releases the GIL) while this one is tracked
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="frame-reader") as reader:
-        pending = reader.submit(sequence.frame, indices[0], parts) if indices else None
-        for n, index in enumerate(indices):
-            frame = pending.result()
-            pending = reader.submit(sequence.frame, indices[n + 1], parts) if n + 1 < len(indices) else None
-            add_sequence_frame(slam, frame, scale, sequence.name)
-            if progress is not None:
-                progress(n + 1, len(indices))
+    for n, frame in enumerate(prefetched_frames(sequence, indices, FRAME_PARTS[scale])):
+        add_sequence_frame(slam, frame, scale, sequence.name)
+        if progress is not None:
+            progress(n + 1, len(indices))
     return slam.finish()

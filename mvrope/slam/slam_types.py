@@ -9,6 +9,7 @@ import numpy as np
 
 from mvrope.errors import MvropeError
 from mvrope.slam.dense_ba import BAConfig
+from mvrope.slam.flow import DIS_PRESETS
 from mvrope.slam.frame_graph import FrameGraphConfig
 from mvrope.slam.grid import Grid, auto_grid_factor
 from mvrope.slam.keyframes import MotionFilterConfig
@@ -109,7 +110,11 @@ class SlamConfig:
     keyframe's first pose, which its edges then refine (None: see downsampling_for);
     stereo_downsample : the same for the stereo pair's matching and the IMU mode's two-view depth,
     whose depth is the output depth at full resolution (each pixel its matched pixel's value;
-    None: 8 px per cell).
+    None: 8 px per cell); track_flow_preset : the DIS preset of the per-frame tracking flow
+    ("medium", "fast" or "ultrafast"; the edges' flow is always "medium"): "ultrafast" tracks in
+    a third of the time, but its rougher first poses make the local BA re-measure more edges,
+    so it pays only with the fast profile's 1 px re-measure threshold (with the default's 0.5 px
+    the 150-frame 640x480 orbit measured 55 % more edge flow, and the SLAM took 37 % longer).
     Measured on a 150-frame 640x480 small-preset orbit, the SLAM alone, depth factor, 2 cores,
     nothing else running: the 1/8 grid with full-resolution flow (the "reference" profile) 61
     keyframes, ATE 0.63 mm, 3.1 frames/s; the 1/16 grid 35 keyframes, 0.54 mm, 5.6 frames/s;
@@ -141,7 +146,12 @@ class SlamConfig:
     flow_downsample: int | None = 1
     track_downsample: int | None = None
     stereo_downsample: int | None = None
+    track_flow_preset: str = "medium"
     imu: ImuSlamConfig = field(default_factory=ImuSlamConfig)
+
+    def __post_init__(self):
+        if self.track_flow_preset not in DIS_PRESETS:
+            raise MvropeError(f"SlamConfig: track_flow_preset {self.track_flow_preset!r} is not one of {sorted(DIS_PRESETS)}")
 
     def grid_for(self, intrinsics) -> Grid:
         """The BA grid this configuration uses on images of these intrinsics."""
@@ -175,7 +185,7 @@ class SlamConfig:
         benchmarks/bench_slam_speed.py, mvrope run end to end, 10.6 frames/s against 5.9 (depth),
         5.5 / 4.2 (stereo), 4.5 / 3.4 (IMU), ATE 1.00 / 0.23 mm with depth."""
         return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1, loop_thresh=None),
-                      "flow_downsample": None, **changes})
+                      "flow_downsample": None, "track_flow_preset": "ultrafast", **changes})
 
     @classmethod
     def reference(cls, **changes) -> "SlamConfig":

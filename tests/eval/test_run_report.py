@@ -6,7 +6,7 @@ import pytest
 
 from mvrope.eval.nocs_eval import TABLE_KEYS
 from mvrope.eval.paper_table import paper_table
-from mvrope.eval.run_report import BOX_EDGES, box_corners, contact_sheet_positions, project_box
+from mvrope.eval.run_report import BOX_EDGES, box_corners, box_polyline, contact_sheet_positions, project_box
 
 
 def test_contact_sheet_spreads_keyframes_evenly_and_keeps_both_ends():
@@ -42,3 +42,13 @@ def test_paper_table_has_the_seven_columns_in_order_and_na_for_missing_rows():
     assert header.split()[:7] == ["IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm"]
     assert first.split()[2:] == ["0.0", "1.0", "2.0", "3.0", "4.0", "5.0", "6.0", "0.22"]
     assert second.split()[2:] == ["n/a"] * 8
+
+
+def test_the_box_polyline_draws_exactly_the_twelve_edges():
+    uv = np.random.default_rng(3).uniform(0, 640, size=(8, 2))
+    line = box_polyline(uv)
+    assert line.shape == (36, 2)
+    segments = line.reshape(12, 3, 2)
+    assert np.isnan(segments[:, 2]).all()  # each edge ends the line: no stroke from one edge to the next
+    for (a, b), seg in zip(BOX_EDGES, segments):
+        np.testing.assert_array_equal(seg[:2], uv[[a, b]])

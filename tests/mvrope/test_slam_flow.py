@@ -16,6 +16,8 @@ from sim.optical_flow import FlowCamera, optical_flow
 EPE_ADJACENT_PX = 0.6
 """DIS (medium preset) between adjacent frames: confident pixels within 0.6 px mean end-point
 error (measured ~0.4 px at 320x240; the scene's low-texture laptop and bowl dominate the rest)."""
+EPE_ULTRAFAST_PX = 1.6
+"""The ULTRAFAST preset (the fast profile's tracking flow) on the same frames: 1.28 px measured."""
 EPE_PREDICTED_PX = 0.8
 """Keyframes 6 frames apart, measured around a prediction 5 mm / 0.3 deg off: confident pixels
 within 0.8 px (measured ~0.5 px; without the prediction DIS aliases on the checkered floor, >3 px)."""
@@ -146,3 +148,23 @@ def test_the_photometric_check_compares_after_the_exposure_gain_between_the_two_
     assert conf.min() > 0.99  # rounding to 8 bits leaves at most half a DN after the gain
     shifted = np.roll(brighter, 7, axis=1)  # a wrong match stays unconfident
     assert np.median(pixel_confidence(gray, shifted, zero, zero)) < 0.05
+
+
+def test_the_tracking_flow_uses_its_own_preset_and_is_coarser(sequence):
+    """DisFlowEstimator(track_preset=ULTRAFAST).flow is OpenCV's ULTRAFAST DIS exactly (the edges
+    keep MEDIUM). On adjacent frames it errs about 3x as much as MEDIUM where confident (1.28 px
+    measured at 320x240, EPE_ULTRAFAST_PX): good enough to seed a keyframe pose that the edges
+    then refine, which is why only the fast profile uses it."""
+    import cv2
+
+    from mvrope.slam.flow import pixel_confidence, to_gray
+
+    est = DisFlowEstimator(track_preset=cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+    fi, fj = sequence.frame(2), sequence.frame(3)
+    gi, gj = to_gray(fi.color_rgb), to_gray(fj.color_rgb)
+    flow = est.flow(gi, gj)
+    np.testing.assert_array_equal(flow, cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST).calc(gi, gj, None))
+    assert not np.array_equal(flow, cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(gi, gj, None))
+    true, valid = exact_flow(sequence.intrinsics.K, fi, fj)
+    _, _, confident = _epe_report("adjacent frames, ultrafast", flow, pixel_confidence(gi, gj, flow, None), true, valid)
+    assert EPE_ADJACENT_PX < confident < EPE_ULTRAFAST_PX

@@ -60,3 +60,12 @@ def test_the_view_image_is_the_block_mean_and_depth_goes_back_per_block():
 def test_a_downsampling_that_does_not_divide_the_grid_factor_is_refused():
     with pytest.raises(ValueError, match="must divide the grid factor"):
         FlowView.for_grid(VGA, Grid.from_intrinsics(VGA, 8), 3)
+
+
+def test_the_tracking_flow_preset_is_checked_and_the_fast_profile_tracks_with_ultrafast():
+    from mvrope.errors import MvropeError
+
+    assert SlamConfig().track_flow_preset == "medium"
+    assert SlamConfig.fast().track_flow_preset == "ultrafast"
+    with pytest.raises(MvropeError, match="track_flow_preset 'slow'"):
+        SlamConfig(track_flow_preset="slow")

@@ -427,7 +427,9 @@ def test_keyframes_without_the_nocs_oracle_carry_the_predictors_maps(sequence_pa
         np.testing.assert_array_equal(keyframe.nocs, expected)
         on = np.isin(keyframe.mask, keyframe.instance_ids)
         assert np.isfinite(keyframe.nocs[on]).all() and np.isnan(keyframe.nocs[~on]).all()
-        assert not np.allclose(keyframe.nocs[on], frame.nocs[on], atol=0.05)  # not the ground truth
+        assert frame.nocs is None  # the object stage reads no ground-truth NOCS without the oracle
+        truth = seq.frame(frame.index).nocs
+        assert not np.allclose(keyframe.nocs[on], truth[on], atol=0.05)  # not the ground truth
 
 
 def test_mvrope_run_with_a_checkpoint_writes_every_output_and_times_the_predictor(sequence_path, random_checkpoint,
