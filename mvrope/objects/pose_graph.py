@@ -35,6 +35,8 @@ Incremental operation: :class:`IncrementalPoseGraph` (gtsam.ISAM2, Huber) as key
 
 from __future__ import annotations
 
+import functools
+
 import logging
 import time
 from dataclasses import dataclass, field
@@ -44,7 +46,6 @@ import gtsam
 import numpy as np
 from gtsam import symbol
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
 
 from mvrope.errors import ConfigError
 
@@ -61,7 +62,10 @@ _MEDOID_MAX_SAMPLES = 200
 """The medoid that starts the rotation median is searched among at most this many views (O(n^2))."""
 
 
+@functools.lru_cache(maxsize=None)
 def _chi2_radius(probability: float, dof: int) -> float:
+    from scipy.stats import chi2  # imported here: scipy.stats costs 0.4 s of every command's start-up
+
     return float(np.sqrt(chi2.ppf(probability, dof)))
 
 

@@ -356,6 +356,38 @@ def _sample(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out.reshape((m,) + image.shape[2:])[:n]
 
 
+def _least_squares_planes(A: np.ndarray, d: np.ndarray, inliers: np.ndarray) -> np.ndarray:
+    """(k, 3) least-squares planes of d (m,) over the design A (m, 3), one per column of the
+    inlier mask (m, k), by the normal equations (A's columns are normalised region coordinates,
+    so they are well conditioned); np.linalg.lstsq where a system is near singular."""
+    w = inliers.astype(np.float64)
+    N = np.einsum("mi,mj,mk->kij", A, A, w)
+    rhs = np.einsum("mi,m,mk->ki", A, d, w)
+    planes = np.empty((inliers.shape[1], 3))
+    good = np.linalg.cond(N) < 1e8
+    if good.any():
+        planes[good] = np.linalg.solve(N[good], rhs[good][..., None])[..., 0]
+    for k in np.flatnonzero(~good):
+        planes[k] = np.linalg.lstsq(A[inliers[:, k]], d[inliers[:, k]], rcond=None)[0]
+    return planes
+
+
+def _grown_planes(A: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(len(REGION_QUANTILES), 3) planes grown from quantiles of the border disparities d (m,):
+    each starts fronto-parallel at its quantile and is refit to the points within each band of
+    REGION_GROW_BANDS_PX in turn, until a band holds fewer than 3 points. All quantiles at once."""
+    planes = np.zeros((len(REGION_QUANTILES), 3))
+    planes[:, 0] = np.quantile(d, REGION_QUANTILES)
+    growing = np.ones(len(planes), bool)
+    for band in REGION_GROW_BANDS_PX:
+        inliers = np.abs(A @ planes.T - d[:, None]) < band           # (m, levels)
+        growing &= inliers.sum(0) >= 3
+        if not growing.any():
+            break
+        planes[growing] = _least_squares_planes(A, d, inliers[:, growing])
+    return planes
+
+
 def _consensus_planes(a: np.ndarray, b: np.ndarray, d: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     """Up to ``count`` distinct planes (k, 3) through border disparities d at (a, b), most supported
     first, with their support (k,): the share of the points within REGION_START_INLIER_PX.
@@ -379,16 +411,7 @@ def _consensus_planes(a: np.ndarray, b: np.ndarray, d: np.ndarray, count: int) -
     # planes grown from border quantiles: a face whose border mixes its own disparity with the
     # background's rarely gets a triple of its own points. Start fronto-parallel at the quantile,
     # then refit to the points within a shrinking band, which tilts it onto a slanted face.
-    grown = []
-    for level in np.quantile(d, REGION_QUANTILES):
-        plane = np.array([level, 0.0, 0.0])
-        for band in REGION_GROW_BANDS_PX:
-            inl = np.abs(A @ plane - d) < band
-            if inl.sum() < 3:
-                break
-            plane = np.linalg.lstsq(A[inl], d[inl], rcond=None)[0]
-        grown.append(plane)
-    theta = np.concatenate([theta, np.array(grown).reshape(-1, 3)])
+    theta = np.concatenate([theta, _grown_planes(A, d)])
     support = (np.abs(A @ theta.T - d[:, None]) < REGION_START_INLIER_PX).sum(0)
     kept, share = [], []
     for h in np.argsort(-support, kind="stable"):
@@ -432,7 +455,7 @@ class FlatRegionFit:
         lab = self.labels
         a = (u - self.centre_px[lab, 0]) / self.scale_px[lab]
         b = (v - self.centre_px[lab, 1]) / self.scale_px[lab]
-        d = (_design(a.ravel(), b.ravel(), self.degree) * self.theta[lab.ravel()]).sum(1).reshape(H, W)
+        d = _channel_sum(_design(a.ravel(), b.ravel(), self.degree) * self.theta[lab.ravel()]).reshape(H, W)
         return np.where((lab > FLAT) & self.accepted[lab] & (d >= MIN_DISPARITY_PX), d, 0.0).astype(np.float32)
 
 
@@ -473,10 +496,12 @@ def fit_flat_regions(rgb_l: np.ndarray, rgb_r: np.ndarray, disparity_px: np.ndar
         has_start[:len(planes), r] = True
     c = config.lk_robust_dn
 
+    IL_P = IL[P]
+
     def residuals(theta):
-        d = (Phi * theta[L]).sum(1)
+        d = _channel_sum(Phi * theta[L])
         xr = px - d
-        e = _sample(IR, xr, py) - IL[P]
+        e = _sample(IR, xr, py) - IL_P
         J = -_sample(IRx, xr, py)                               # d residual / d disparity, (K, 3)
         return xr, e, J
 
@@ -484,8 +509,8 @@ def fit_flat_regions(rgb_l: np.ndarray, rgb_r: np.ndarray, disparity_px: np.ndar
     # surface, textured or not) must neither pull the region's surface nor count against it
     own = lab.ravel()[P] == L
     area = np.maximum(np.bincount(L, own, n), 1)
-    mean_rgb = np.stack([np.bincount(L, own * IL[P, k], n) for k in range(3)], 1) / area[:, None]
-    likeness = np.exp(-np.abs(IL[P] - mean_rgb[L]).sum(1) / REGION_COLOUR_DN)
+    mean_rgb = np.stack([np.bincount(L, own * IL_P[:, k], n) for k in range(3)], 1) / area[:, None]
+    likeness = np.exp(-_channel_sum(np.abs(IL_P - mean_rgb[L])) / REGION_COLOUR_DN)
     # the check counts the edges of the left image and those of the right image where the surface
     # maps a band pixel: a wrong surface moves a face's edge off its edge in the other image
     edge_left = _channel_sum(np.abs(_x_gradient(rgb_l))).ravel()[P] > STRONG_GRADIENT_DN
@@ -494,8 +519,8 @@ def fit_flat_regions(rgb_l: np.ndarray, rgb_r: np.ndarray, disparity_px: np.ndar
         """Share of each region's strongly textured band pixels (weighted by their likeness to
         the region) that the surface aligns."""
         xr, e, J = residuals(theta)
-        strong = likeness * ((edge_left | (np.abs(J).sum(1) > STRONG_GRADIENT_DN)) & (xr >= 0))
-        agree = strong * (np.abs(e).sum(1) < c)
+        strong = likeness * ((edge_left | (_channel_sum(np.abs(J)) > STRONG_GRADIENT_DN)) & (xr >= 0))
+        agree = strong * (_channel_sum(np.abs(e)) < c)
         return np.bincount(L, agree, n) / np.maximum(np.bincount(L, strong, n), 1e-9)
 
     best = np.full(n, -1.0)
@@ -514,19 +539,24 @@ def fit_flat_regions(rgb_l: np.ndarray, rgb_r: np.ndarray, disparity_px: np.ndar
         theta = theta.copy()
         Hm = np.zeros((n, q, q))
         ridge = np.where(np.arange(q) >= 3, QUADRATIC_RIDGE, 0.0)
+        F = Phi[:, :q]
+        iu, ju = np.triu_indices(q)
+        FF = F[:, iu] * F[:, ju]            # the basis products of the information's upper triangle, (K, q(q+1)/2)
         for _ in range(config.region_iterations if started.any() else 0):
             xr, e, J = residuals(theta)
-            w = likeness * (xr >= 0) / (1.0 + (np.abs(e).sum(1) / c) ** 2)
-            jj, je = w * (J * J).sum(1), w * (J * e).sum(1)
+            w = likeness * (xr >= 0) / (1.0 + (_channel_sum(np.abs(e)) / c) ** 2)
+            jj, je = w * _channel_sum(J * J), w * _channel_sum(J * e)
             # the measured disparities on the border as data too (Cauchy-weighted, so another
             # surface's do not count): they pin an edge the left view cannot check, one that
             # is half-occluded in it, through the right view's measurements
-            rm = (Phi[:, :q] * theta[L, :q]).sum(1) - d_meas
+            rm = _channel_sum(Phi[:, :q] * theta[L, :q]) - d_meas
             wm = on_border * REGION_MEASURED_INFO / (1.0 + (rm / REGION_START_INLIER_PX) ** 2)
             jj, je = jj + wm, je + wm * rm
-            F = Phi[:, :q]
             g = per_region @ (je[:, None] * F)
-            Hm = (per_region @ ((jj[:, None] * F)[:, :, None] * F[:, None, :]).reshape(-1, q * q)).reshape(n, q, q)
+            upper = per_region @ (jj[:, None] * FF)
+            Hm = np.empty((n, q, q))
+            Hm[:, iu, ju] = upper
+            Hm[:, ju, iu] = upper
             lam = ridge[None] * Hm[started, 0, 0][:, None]            # relative to the offset's information
             A = Hm[started] + lam[:, :, None] * np.eye(q)[None] + 1e-6 * np.eye(q)[None]
             step = np.linalg.solve(A, (-g[started] - lam * theta[started, :q])[..., None])[..., 0]

@@ -184,3 +184,37 @@ def test_keyframe_targets_sit_f_b_over_z_to_the_left_on_the_grid():
     assert np.allclose(kf.target_uv[ok, 0], uv[ok, 0] - grid.fx * BASELINE_M * kf.inv_depth[ok])
     assert np.median(np.abs(uv[ok, 0] - kf.target_uv[ok, 0] - d0 / grid.factor)) < DISPARITY_TOL_PX / grid.factor
     assert kf.depth_m.shape == (H, W) and np.all(kf.inv_depth[~ok] == 0)
+
+
+def test_the_batched_plane_fits_match_least_squares_on_each_inlier_set():
+    """_least_squares_planes (normal equations, batched) against np.linalg.lstsq per inlier set,
+    including a set whose points are collinear (singular: the lstsq fallback), and
+    _grown_planes against the one-quantile-at-a-time loop it replaced."""
+    from mvrope.slam.stereo_depth import (REGION_GROW_BANDS_PX, REGION_QUANTILES, _design, _grown_planes,
+                                          _least_squares_planes)
+
+    rng = np.random.default_rng(5)
+    a, b = rng.uniform(-1, 1, 400), rng.uniform(-1, 1, 400)
+    d = 20 + 3 * a - 2 * b + rng.normal(0, 0.2, 400)
+    d[:120] = rng.uniform(5, 40, 120)                       # another surface's and wrong matches
+    A = _design(a, b, 1)
+    inliers = rng.random((400, 4)) < 0.6
+    inliers[:, 3] = False
+    inliers[:5, 3] = True
+    A[:5] = [[1.0, t, 2 * t] for t in (0.1, 0.2, 0.3, 0.4, 0.5)]   # collinear in (a, b)
+    planes = _least_squares_planes(A, d, inliers)
+    for k in range(4):
+        expected = np.linalg.lstsq(A[inliers[:, k]], d[inliers[:, k]], rcond=None)[0]
+        np.testing.assert_allclose(planes[k], expected, rtol=1e-9, atol=1e-9)
+
+    A = _design(a, b, 1)
+    reference = []
+    for level in np.quantile(d, REGION_QUANTILES):
+        plane = np.array([level, 0.0, 0.0])
+        for band in REGION_GROW_BANDS_PX:
+            inl = np.abs(A @ plane - d) < band
+            if inl.sum() < 3:
+                break
+            plane = np.linalg.lstsq(A[inl], d[inl], rcond=None)[0]
+        reference.append(plane)
+    np.testing.assert_allclose(_grown_planes(A, d), np.array(reference), rtol=1e-9, atol=1e-9)
