@@ -29,7 +29,6 @@ import numpy as np
 
 from mvrope.errors import ConfigError, InputFileError
 from mvrope.eval.depth_errors import ObjectDepthErrors
-from mvrope.io.frame_prefetch import prefetched_frames
 from mvrope.io.mask_folder import MaskFolder
 from mvrope.io.nocs_results import NocsResult
 from mvrope.objects.fusion import FusionConfig, ObjectFusion, nocs_results
@@ -224,8 +223,11 @@ def slam_keyframes(sequence: Sequence, config: RunConfig, slam,
     """Keyframes from a result of :func:`run_slam_stage` (poses in the first keyframe's frame,
     metric depth, pose covariances); masks and NOCS maps as the config asks."""
     stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence), sequence)
-    frames = prefetched_frames(sequence, [skf.frame_index for skf in slam.keyframes], keyframe_parts(config))
-    for k, (skf, frame) in enumerate(zip(slam.keyframes, frames)):
+    parts = keyframe_parts(config)
+    # read here, not one ahead on a second thread: that thread's numpy work slowed registration
+    # by as much as the read took (measured: 2.1 s both ways for the 150-frame orbit's object stage)
+    for k, skf in enumerate(slam.keyframes):
+        frame = sequence.frame(skf.frame_index, parts)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else skf.depth_m)
         labels = stage.labels(frame, sequence, depth)
@@ -241,8 +243,9 @@ def oracle_keyframes(sequence: Sequence, config: RunConfig,
     check_stages_available(config)
     stage = stage if stage is not None else NocsStage(config, resolve_mask_source(config, sequence), sequence)
     sigma2 = ORACLE_POSE_SIGMA ** 2
-    indices = keyframe_frame_indices(len(sequence), config.keyframe_every)
-    for k, (index, frame) in enumerate(zip(indices, prefetched_frames(sequence, indices, keyframe_parts(config)))):
+    parts = keyframe_parts(config)
+    for k, index in enumerate(keyframe_frame_indices(len(sequence), config.keyframe_every)):
+        frame = sequence.frame(index, parts)
         T_world_cam = _require(frame.T_world_cam, "ground-truth camera pose", frame, sequence)
         depth = (_require(frame.depth_gt_m, "noiseless depth (depth_gt)", frame, sequence) if config.oracle_depth
                  else _require(frame.depth_m, "sensor depth", frame, sequence))
