@@ -279,6 +279,10 @@ def run(sequence: Sequence, config: RunConfig,
                        "frames_not_integrated": [e.frame_index for e in slam.events],
                        "n_loop_edges": len(slam.loop_edges), "scale_sigma_rel": slam.scale_sigma_rel,
                        "timings_s": dict(slam.timings_s)}
+        if slam.imu_time_offset is not None:  # the camera-IMU clock offset the SLAM measured (s)
+            slam_report["imu_time_offset"] = {"offset_s": slam.imu_time_offset.offset_s,
+                                              "sigma_s": slam.imu_time_offset.sigma_s,
+                                              "applied": slam.imu_time_offset.significant}
         source = slam_keyframes(sequence, config, slam, stage)
         progress = None
     depth_errors = ObjectDepthErrors()

@@ -105,6 +105,7 @@ class DenseSlam(ImuCoupling):
         self.imu_noise = imu_noise if imu_noise is not None else ImuNoise()
         self.R_nav_world = None  # set by the visual-inertial alignment
         self._imu_reason = ""
+        self.imu_time_offset = None  # TimeOffsetEstimate, measured at the alignment
         self._refine_at_s: list[float] = []
         self._pims: dict[tuple[int, int], object] = {}
         self.intrinsics = intrinsics
@@ -462,7 +463,7 @@ class DenseSlam(ImuCoupling):
             self.timings["output_depth"] += time.perf_counter() - t0
         loops = tuple((self.kfs[a].frame_index, self.kfs[b].frame_index) for a, b in self.loop_edges)
         return SlamResult(tuple(out), tuple(self.events), self._n_frames, dict(self.timings),
-                          self._scale_bound() if self.imu is not None else None, loops)
+                          self._scale_bound() if self.imu is not None else None, loops, self.imu_time_offset)
 
     def _add_loop_edges(self):
         """Flow edges between keyframes the window never linked whose views overlap again

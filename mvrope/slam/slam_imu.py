@@ -16,6 +16,7 @@ from mvrope.slam.imu_alignment import align_visual_inertial, refine_inertial_onl
 from mvrope.slam.imu_preintegration import preintegrate
 from mvrope.slam.imu_scale_bound import imu_scale_bound
 from mvrope.slam.imu_static import static_gyro_bias
+from mvrope.slam.imu_time_offset import estimate_time_offset, shifted_imu
 from mvrope.slam.scale_depth import DepthPrior
 from mvrope.slam.scale_imu import GyroTerms, ImuTerms
 
@@ -126,6 +127,8 @@ class ImuCoupling:
         times = np.array([kf.timestamp_s for kf in self.kfs])
         T_world_cam = np.stack([np.linalg.inv(kf.T_cam_world) for kf in self.kfs])
         still = self.static_gyro_bias
+        if cfg.estimate_time_offset and self.imu_time_offset is None:
+            self._measure_time_offset(times)
         alignment = align_visual_inertial(times, T_world_cam, self.T_cam_imu, self.imu, self.imu_noise,
                                           None if still is None else still.gyro_bias_rad_s)
         self.timings["imu"] += time.perf_counter() - t0
@@ -145,6 +148,33 @@ class ImuCoupling:
         logger.info("IMU aligned after %d keyframes (%.2f s): scale %.4f", n, span, alignment.scale)
         self._refine_at_s = [times[0] + f * span for f in cfg.refine_span_factors]
         self._refine_visual_inertial(cfg.init_iterations, accel_bias_sigma=cfg.init_accel_bias_sigma)
+
+    def _measure_time_offset(self, times: np.ndarray) -> None:
+        """The camera-IMU clock offset from the keyframes so far (once); where significant, the
+        IMU's readings are put on the camera's clock (mvrope.slam.imu_time_offset)."""
+        still = self.static_gyro_bias
+        # the rotations from the images alone: the monocular BA so far also held them to the
+        # gyroscope read on the wrong clock (on the test arc that kept 3.7 of a 15 ms offset)
+        n = len(self.kfs)
+        visual = self._bundle_adjust(self._problem(list(range(n)), set(range(1, n))),
+                                     replace(self.config.ba, iterations=self.config.imu.init_iterations),
+                                     covariance=False, extra=None).problem
+        R_world_cam = np.transpose(visual.T_cam_world[:, :3, :3], (0, 2, 1))
+        try:
+            est = estimate_time_offset(times, R_world_cam @ self.T_cam_imu[:3, :3], self.imu,
+                                       None if still is None else still.gyro_bias_rad_s)
+        except ValueError as exc:
+            logger.info("camera-IMU time offset not measured: %s", exc)
+            return
+        self.imu_time_offset = est
+        if est.significant:
+            self.imu = shifted_imu(self.imu, est.offset_s)
+            self._pims.clear()
+            logger.info("camera clock %+.1f ms (+- %.1f) against the IMU's: the IMU is read on the camera's clock",
+                        1000 * est.offset_s, 1000 * est.sigma_s)
+        else:
+            logger.info("camera-IMU time offset %+.1f ms (+- %.1f): not significant, not applied",
+                        1000 * est.offset_s, 1000 * est.sigma_s)
 
     def _rescale(self, factor: float) -> None:
         """Scale the map about the first keyframe's camera (the world origin)."""

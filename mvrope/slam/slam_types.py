@@ -61,7 +61,13 @@ class ImuSlamConfig:
     299 added, mvrope.slam.imu_scale_bound). Off by default: 0.3 s measured scale errors of RMS
     0.24 % against 0.44 % on six hand-held seeds, but 2.05 % against 1.73 % on ten orbit seeds
     (seed 0: 3.89 % against 0.83 %); neither is a significant change on the orbit, where the
-    IMU's information is small whatever the keyframes."""
+    IMU's information is small whatever the keyframes. estimate_time_offset : at the alignment,
+    measure the camera clock's offset against the IMU's from the gyroscope and the keyframes'
+    visual rotations (mvrope.slam.imu_time_offset) and, where it is significant, read the IMU on
+    the camera's clock from then on (a phone's 10-30 ms bias the metric scale by percents). On
+    150-frame 640x480 small-preset sequences with the camera clock 15 ms ahead (EuRoC IMU, the
+    SLAM alone): orbit scale error 1.53 -> 0.99 %, ATE 6.88 -> 4.44 mm (13.6 ms found); hand-held
+    1.12 -> 0.22 %, 5.10 -> 1.03 mm (15.2 ms found); without an offset nothing is applied."""
 
     init_keyframes: int = 10
     init_min_s: float = 1.5
@@ -71,6 +77,7 @@ class ImuSlamConfig:
     init_accel_bias_sigma: float = 0.02
     inertial_only: bool = False
     max_keyframe_interval_s: float | None = None
+    estimate_time_offset: bool = True
 
 
 @dataclass(frozen=True)
@@ -231,7 +238,9 @@ class SlamResult:
     scale the IMU gives on the estimated trajectory with its visual shape taken as exact
     (mvrope.slam.imu_scale_bound): a floor under the scale's uncertainty, large where the motion
     hardly accelerates; None without the IMU; loop_edges : (later, earlier) frame indices of the
-    keyframe pairs the global BA linked beyond the local window (frame_graph.loop_edges)."""
+    keyframe pairs the global BA linked beyond the local window (frame_graph.loop_edges);
+    imu_time_offset : with the IMU, the camera-IMU clock offset measured at the alignment
+    (mvrope.slam.imu_time_offset.TimeOffsetEstimate; applied where significant), else None."""
 
     keyframes: tuple[SlamKeyframe, ...]
     events: tuple[TrackingEvent, ...]
@@ -239,3 +248,4 @@ class SlamResult:
     timings_s: dict
     scale_sigma_rel: float | None = None
     loop_edges: tuple[tuple[int, int], ...] = ()
+    imu_time_offset: object = None

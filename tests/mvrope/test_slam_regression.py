@@ -405,6 +405,35 @@ def test_slam_with_imu_factor_is_metric_from_monocular_colour_and_the_imu(imu_se
     assert abs(sim3.scale - 1) < IMU_SHORT_SCALE_REL
 
 
+CLOCK_OFFSET_S = 0.015
+"""The phone preset's camera-IMU clock offset."""
+CLOCK_OFFSET_TOL_S = 0.003
+"""The SLAM's estimate of it from its visual keyframe rotations at the alignment: 10 keyframes
+over ~1.5 s of this short 320x240 arc, the ease-in among them, give 13.7 +- 2.6 ms; the bound
+is the estimator's own gate on its standard error (imu_time_offset.MAX_OFFSET_SIGMA_S)."""
+
+
+def test_the_imu_slam_measures_a_camera_clock_offset_and_reads_the_imu_on_the_cameras_clock(imu_sequence):
+    """The same recording with its IMU stamped 15 ms early (a camera clock 15 ms ahead): the SLAM
+    finds the offset at the alignment and applies it; the trajectory stays within the IMU's ATE
+    bar, and on the recording without an offset nothing significant is found."""
+    from mvrope.slam.slam import ImuSlamConfig
+
+    config = SlamConfig(imu=ImuSlamConfig(estimate_time_offset=True))
+    imu = imu_sequence.imu
+    late = dataclasses.replace(imu_sequence, imu=ImuSamples(imu.timestamps_s - CLOCK_OFFSET_S, imu.gyro_rad_s,
+                                                            imu.accel_m_s2))
+    frames = range(len(late) - 3)  # the last frames' IMU readings were shifted away with the clock
+    result = run_slam(late, config, frames=frames, scale="imu")
+    est = result.imu_time_offset
+    print(f"camera clock offset {1000 * est.offset_s:.2f} ms +- {1000 * est.sigma_s:.2f}")
+    assert est.significant and abs(est.offset_s - CLOCK_OFFSET_S) < CLOCK_OFFSET_TOL_S
+    se3, _ = trajectory_errors(late, result)
+    assert se3.ate_rmse_m < IMU_ATE_M
+    plain = run_slam(imu_sequence, config, frames=frames, scale="imu").imu_time_offset
+    assert abs(plain.offset_s) < CLOCK_OFFSET_TOL_S and not plain.significant
+
+
 def test_imu_that_contradicts_the_images_is_a_one_line_error_not_a_wrong_scale(imu_sequence):
     imu = imu_sequence.imu
     at_rest = ImuSamples(imu.timestamps_s, np.zeros_like(imu.gyro_rad_s),
