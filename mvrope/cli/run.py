@@ -39,8 +39,8 @@ def register(sub) -> None:
                    help="with --oracle poses, every N-th frame is a keyframe (5); "
                         "the SLAM picks its own keyframes by flow magnitude")
     p.add_argument("--slam-profile", choices=("accurate", "fast", "reference"), default="accurate",
-                   help="SLAM settings: accurate (default), fast (flow at 8 px per grid cell and fewer "
-                        "flow edges: 1.3-1.8x the keyframes/s end to end, ATE ~1 mm more on the small "
+                   help="SLAM settings: accurate (default), fast (flow at 8 px per grid cell, fewer flow "
+                        "edges, coarser tracking flow: 1.4-1.7x the keyframes/s end to end, ATE ~1 mm more on the small "
                         "preset at 640x480) or reference (the settings before issue 17: 1/8 grid, "
                         "full-resolution flow)")
     p.add_argument("--checkpoint", metavar="CKPT", help="NOCS predictor checkpoint (default: the shipped one)")

@@ -189,8 +189,9 @@ class SlamConfig:
         matter most, the default without them drifts to 6.0 mm ATE against 2.1 mm with them. The
         edges' flow is also measured at 8 px per cell (flow_downsample None: the same as the
         default up to 384 px wide, half resolution on 640x480): on the 150-frame 640x480 orbit of
-        benchmarks/bench_slam_speed.py, mvrope run end to end, 10.6 frames/s against 5.9 (depth),
-        5.5 / 4.2 (stereo), 4.5 / 3.4 (IMU), ATE 1.00 / 0.23 mm with depth."""
+        benchmarks/bench_slam_speed.py, mvrope run end to end, 11.6 frames/s against 6.4 (depth),
+        7.9 / 4.9 (stereo), 5.6 / 3.7 (IMU), ATE 0.94 / 0.23 mm with depth; it tracks with DIS's
+        ultrafast preset (track_flow_preset)."""
         return cls(**{"remeasure_px": 1.0, "graph": FrameGraphConfig(max_proximity=1, loop_thresh=None),
                       "flow_downsample": None, "track_flow_preset": "ultrafast", **changes})
 
