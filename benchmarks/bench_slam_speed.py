@@ -217,7 +217,8 @@ def main():
         rate_ok = r["keyframes_per_s"] >= GOAL_KEYFRAMES_PER_S
         checks[f"{scale}/{profile} >= {GOAL_KEYFRAMES_PER_S:g} keyframes/s"] = rate_ok
         checks[f"{scale}/{profile} ATE < {ATE_LIMIT_M[scale] * 100:g} cm"] = (r["ate_m"] or np.inf) < ATE_LIMIT_M[scale]
-        checks[f"{scale}/{profile} object depth < 1 cm"] = (np.inf if r["object_depth_median_m"] is None else r["object_depth_median_m"]) < OBJECT_DEPTH_LIMIT_M
+        depth_m = r["object_depth_median_m"]
+        checks[f"{scale}/{profile} object depth < 1 cm"] = depth_m is not None and depth_m < OBJECT_DEPTH_LIMIT_M
     for name, ok in checks.items():
         print(f"  [{'x' if ok else ' '}] {name}")
     report["checks"] = checks

@@ -36,7 +36,6 @@ Incremental operation: :class:`IncrementalPoseGraph` (gtsam.ISAM2, Huber) as key
 from __future__ import annotations
 
 import functools
-
 import logging
 import time
 from dataclasses import dataclass, field

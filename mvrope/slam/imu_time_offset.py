@@ -10,8 +10,10 @@ bias b_g, the residuals
 
     r_k(d, b_g) = Log( dR_gyro(t'_k - d, t'_{k+1} - d; b_g)^T R_world_imu_k^T R_world_imu_{k+1} )
 
-are minimised over (d, b_g) by least squares (scipy, Levenberg-Marquardt, numeric Jacobian; the
-residuals are smooth in d because the readings are interpolated at the interval ends). d is
+are minimised over (d, b_g) by least squares (dR_gyro: the rotation of
+:func:`mvrope.slam.imu_preintegration.preintegrate`; scipy's bounded trust-region solver, |d| <=
+MAX_OFFSET_S, numeric Jacobian: the residuals are smooth in d because the readings are
+interpolated at the interval ends). d is
 observable only where the angular velocity changes between keyframes (dr/dd ~ w(t_{k+1}) -
 w(t_k)): its standard error comes from the fit's covariance, and the SLAM applies the offset only
 when it is significant (OFFSET_SIGNIFICANCE standard errors), well determined and large enough
@@ -27,7 +29,7 @@ import numpy as np
 import scipy.optimize
 from scipy.spatial.transform import Rotation
 
-from mvrope.slam.imu_preintegration import readings_between
+from mvrope.slam.imu_preintegration import ImuNoise, preintegrate
 from mvrope.types import ImuSamples
 
 MAX_OFFSET_S = 0.1
@@ -49,30 +51,17 @@ found -1.56 +- 0.34 ms where there was none and 13.6 +- 0.3 ms for 15 ms (a hand
 class TimeOffsetEstimate:
     """offset_s : camera clock minus IMU clock (s): a frame reported at t' was taken at IMU time
     t' - offset_s; sigma_s : its standard error (s); gyro_bias : (3,) rad/s estimated with it;
-    rms_rad : RMS rotation residual per keyframe pair at the estimate; significant : whether
-    the SLAM applies it (the three conditions of the module docstring)."""
+    significant : whether the SLAM applies it (the three conditions of the module docstring)."""
 
     offset_s: float
     sigma_s: float
     gyro_bias: np.ndarray
-    rms_rad: float
     significant: bool
 
 
 def shifted_imu(imu: ImuSamples, offset_s: float) -> ImuSamples:
     """The readings stamped on the camera's clock: each timestamp plus ``offset_s``."""
     return ImuSamples(imu.timestamps_s + offset_s, imu.gyro_rad_s, imu.accel_m_s2)
-
-
-def gyro_rotation(imu: ImuSamples, t0_s: float, t1_s: float, gyro_bias: np.ndarray) -> np.ndarray:
-    """(3, 3) R_imu(t0)^T R_imu(t1) from the gyroscope (readings interpolated at both ends,
-    midpoint rate per step, bias subtracted), IMU times."""
-    t, gyro, _ = readings_between(imu, t0_s, t1_s)
-    steps = (0.5 * (gyro[1:] + gyro[:-1]) - gyro_bias) * np.diff(t)[:, None]
-    R = np.eye(3)
-    for turn in Rotation.from_rotvec(steps).as_matrix():
-        R = R @ turn
-    return R
 
 
 def estimate_time_offset(times_s: np.ndarray, R_world_imu: np.ndarray, imu: ImuSamples,
@@ -96,10 +85,13 @@ def estimate_time_offset(times_s: np.ndarray, R_world_imu: np.ndarray, imu: ImuS
     t0, t1 = times_s[pairs], times_s[pairs + 1]
     R_rel = np.einsum("kji,kjl->kil", R_world_imu[pairs], R_world_imu[pairs + 1])   # R_k^T R_k+1
 
+    noise = ImuNoise()  # the rotation does not depend on it
+
     def residuals(x):
+        bias = np.r_[np.zeros(3), x[1:]]
         out = np.empty((len(pairs), 3))
         for n in range(len(pairs)):
-            dR_gyro = gyro_rotation(imu, t0[n] - x[0], t1[n] - x[0], x[1:])
+            dR_gyro = preintegrate(imu, t0[n] - x[0], t1[n] - x[0], noise, bias).deltaRij().matrix()
             out[n] = Rotation.from_matrix(dR_gyro.T @ R_rel[n]).as_rotvec()
         return out.ravel()
 
@@ -117,5 +109,4 @@ def estimate_time_offset(times_s: np.ndarray, R_world_imu: np.ndarray, imu: ImuS
     offset = float(fit.x[0])
     significant = bool(np.isfinite(sigma) and sigma < MAX_OFFSET_SIGMA_S and abs(offset) > OFFSET_SIGNIFICANCE * sigma
                        and abs(offset) >= MIN_APPLIED_OFFSET_S)
-    rms = float(np.sqrt(np.mean(np.sum(r.reshape(-1, 3) ** 2, axis=1))))
-    return TimeOffsetEstimate(offset, sigma, fit.x[1:].copy(), rms, significant)
+    return TimeOffsetEstimate(offset, sigma, fit.x[1:].copy(), significant)

@@ -123,12 +123,12 @@ class ImuCoupling:
         n = len(self.kfs)
         if n < cfg.init_keyframes or self.kfs[-1].timestamp_s - self.kfs[0].timestamp_s < cfg.init_min_s:
             return
-        t0 = time.perf_counter()
         times = np.array([kf.timestamp_s for kf in self.kfs])
-        T_world_cam = np.stack([np.linalg.inv(kf.T_cam_world) for kf in self.kfs])
-        still = self.static_gyro_bias
         if cfg.estimate_time_offset and self.imu_time_offset is None:
             self._measure_time_offset(times)
+        t0 = time.perf_counter()
+        T_world_cam = np.stack([np.linalg.inv(kf.T_cam_world) for kf in self.kfs])
+        still = self.static_gyro_bias
         alignment = align_visual_inertial(times, T_world_cam, self.T_cam_imu, self.imu, self.imu_noise,
                                           None if still is None else still.gyro_bias_rad_s)
         self.timings["imu"] += time.perf_counter() - t0
@@ -156,9 +156,12 @@ class ImuCoupling:
         # the rotations from the images alone: the monocular BA so far also held them to the
         # gyroscope read on the wrong clock (on the test arc that kept 3.7 of a 15 ms offset)
         n = len(self.kfs)
+        t0 = time.perf_counter()
         visual = self._bundle_adjust(self._problem(list(range(n)), set(range(1, n))),
                                      replace(self.config.ba, iterations=self.config.imu.init_iterations),
                                      covariance=False, extra=None).problem
+        self.timings["ba"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
         R_world_cam = np.transpose(visual.T_cam_world[:, :3, :3], (0, 2, 1))
         try:
             est = estimate_time_offset(times, R_world_cam @ self.T_cam_imu[:3, :3], self.imu,
@@ -166,6 +169,8 @@ class ImuCoupling:
         except ValueError as exc:
             logger.info("camera-IMU time offset not measured: %s", exc)
             return
+        finally:
+            self.timings["imu"] += time.perf_counter() - t0
         self.imu_time_offset = est
         if est.significant:
             self.imu = shifted_imu(self.imu, est.offset_s)

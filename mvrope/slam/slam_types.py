@@ -7,9 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mvrope.errors import MvropeError
+from mvrope.errors import ConfigError, MvropeError
 from mvrope.slam.dense_ba import BAConfig
 from mvrope.slam.flow import DIS_PRESETS
+from mvrope.slam.imu_time_offset import TimeOffsetEstimate
 from mvrope.slam.frame_graph import FrameGraphConfig
 from mvrope.slam.grid import Grid, auto_grid_factor
 from mvrope.slam.keyframes import MotionFilterConfig
@@ -158,7 +159,7 @@ class SlamConfig:
 
     def __post_init__(self):
         if self.track_flow_preset not in DIS_PRESETS:
-            raise MvropeError(f"SlamConfig: track_flow_preset {self.track_flow_preset!r} is not one of {sorted(DIS_PRESETS)}")
+            raise ConfigError(f"SlamConfig: track_flow_preset {self.track_flow_preset!r} is not one of {sorted(DIS_PRESETS)}")
 
     def grid_for(self, intrinsics) -> Grid:
         """The BA grid this configuration uses on images of these intrinsics."""
@@ -249,4 +250,4 @@ class SlamResult:
     timings_s: dict
     scale_sigma_rel: float | None = None
     loop_edges: tuple[tuple[int, int], ...] = ()
-    imu_time_offset: object = None
+    imu_time_offset: TimeOffsetEstimate | None = None

@@ -549,7 +549,7 @@ def fit_flat_regions(rgb_l: np.ndarray, rgb_r: np.ndarray, disparity_px: np.ndar
             # the measured disparities on the border as data too (Cauchy-weighted, so another
             # surface's do not count): they pin an edge the left view cannot check, one that
             # is half-occluded in it, through the right view's measurements
-            rm = _channel_sum(Phi[:, :q] * theta[L, :q]) - d_meas
+            rm = _channel_sum(F * theta[L, :q]) - d_meas
             wm = on_border * REGION_MEASURED_INFO / (1.0 + (rm / REGION_START_INLIER_PX) ** 2)
             jj, je = jj + wm, je + wm * rm
             g = per_region @ (je[:, None] * F)

@@ -71,6 +71,4 @@ def test_no_indices_no_reads():
      {"instances", "T_world_cam", "mask", "depth_gt_m", "nocs"}),
 ])
 def test_the_object_stage_reads_only_the_parts_it_uses(config, expected):
-    parts = keyframe_parts(config)
-    assert parts == expected
-    assert "right_rgb" not in parts
+    assert keyframe_parts(config) == expected  # never the right image

@@ -59,7 +59,7 @@ def test_no_offset_is_found_where_there_is_none():
     times, R, imu = recording(hand_held, 0.0)
     est = estimate_time_offset(times, R, imu)
     assert abs(est.offset_s) < 5e-4
-    assert not est.significant or abs(est.offset_s) > 3 * est.sigma_s
+    assert not est.significant
 
 
 def test_a_constant_turn_does_not_pin_the_offset_and_it_is_not_applied():
