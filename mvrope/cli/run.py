@@ -94,12 +94,14 @@ def reader_options(args) -> dict:
 def run(args) -> int:
     viewer, rec = None, None
     if args.view or args.view_save:
+        from mvrope.viewer.layout import live_run_blueprint
         from mvrope.viewer.live_run import LiveRunView
         from mvrope.viewer.recording import open_recording
 
         if args.view_save and not args.view_save.endswith(".rrd"):
             raise ConfigError(f"--view-save {args.view_save}: expected a .rrd file")
-        rec = open_recording(Path(args.out).name, save=args.view_save, spawn=args.view)
+        rec = open_recording(Path(args.out).name, save=args.view_save, spawn=args.view,
+                             blueprint=live_run_blueprint())
         viewer = LiveRunView(rec)
     print(run_and_report(args.sequence, args.out, build_config(args), overwrite=args.overwrite,
                          no_progress=args.no_progress, reader_options=reader_options(args), viewer=viewer))

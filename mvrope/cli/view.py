@@ -38,6 +38,7 @@ def _run_sequence_path(out_dir: Path, given: str | None, metrics: dict) -> Path 
 def run(args) -> int:
     from mvrope.cli.generate import progress_bar
     from mvrope.io.readers import read_sequence
+    from mvrope.viewer.layout import run_blueprint, sequence_blueprint
     from mvrope.viewer.recording import open_recording
     from mvrope.viewer.run_view import is_run_folder, log_run, read_run
     from mvrope.viewer.sequence_view import log_sequence, read_objects_json
@@ -51,9 +52,11 @@ def run(args) -> int:
     partial = None if save is None else save.with_name(f".{save.name}.partial")
     if save is not None and save.suffix != ".rrd":
         raise ConfigError(f"--save {save}: expected a .rrd file")
-    rec = open_recording(path.resolve().name, save=partial, spawn=save is None)
+    is_run = is_run_folder(path)
+    rec = open_recording(path.resolve().name, save=partial, spawn=save is None,
+                         blueprint=run_blueprint() if is_run else sequence_blueprint())
     try:
-        if is_run_folder(path):
+        if is_run:
             _, _, _, metrics = read_run(path)
             seq_path = _run_sequence_path(path, args.sequence, metrics)
             sequence = read_sequence(seq_path) if seq_path is not None else None

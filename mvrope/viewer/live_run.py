@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mvrope.types import Frame, Keyframe, Sequence
-from mvrope.viewer.recording import depth_points, import_rerun, log_camera, set_frame_time
+from mvrope.types import BACKGROUND_ID, Frame, Keyframe, Sequence
+from mvrope.viewer.recording import depth_points, import_rerun, log_camera, log_mask, set_frame_time
 from mvrope.viewer.run_view import log_run
 
 
@@ -27,8 +27,13 @@ class LiveRunView:
         self._K = None
 
     def start(self, sequence: Sequence) -> None:
-        """Before the first keyframe: the recording's camera."""
+        """Before the first keyframe: the recording's camera, and the SLAM frame's axes (its
+        first keyframe's camera: right, down, forward)."""
         self._K = sequence.intrinsics.K
+        rr = import_rerun()
+        self.rec.log("slam", rr.ViewCoordinates.RDF, static=True)
+        self.rec.log("slam/camera/image/mask", rr.AnnotationContext(
+            [rr.AnnotationInfo(id=BACKGROUND_ID, label="background", color=(0, 0, 0, 0))]), static=True)
 
     def keyframe(self, keyframe: Keyframe, frame: Frame) -> None:
         rr = import_rerun()
@@ -37,7 +42,7 @@ class LiveRunView:
         set_frame_time(self.rec, keyframe.frame_index, keyframe.timestamp_s)
         log_camera(self.rec, "slam/camera", keyframe.T_world_cam, K, w, h)
         self.rec.log("slam/camera/image/rgb", rr.Image(frame.color_rgb))
-        self.rec.log("slam/camera/image/mask", rr.SegmentationImage(keyframe.mask))
+        log_mask(self.rec, "slam/camera/image/mask", keyframe.mask)
         self.rec.log("slam/camera/image/depth", rr.DepthImage(keyframe.depth_m, meter=1.0))
         points, colors = depth_points(keyframe.depth_m, K, keyframe.T_world_cam, self.point_stride, frame.color_rgb)
         self.rec.log(f"slam/map/{keyframe.index}", rr.Points3D(points, colors=colors, radii=0.002))

@@ -23,6 +23,10 @@ from mvrope.errors import ConfigError
 from mvrope.geometry.camera import backproject_pixels
 
 APPLICATION_ID = "mvrope"
+MASK_OPACITY = 0.45
+"""Instance masks are drawn over the colour image at this opacity (background transparent)."""
+MASK_DRAW_ORDER = 10.0
+"""Above the colour image's (rerun draws the segmentation below it by default)."""
 
 
 def import_rerun():
@@ -35,23 +39,30 @@ def import_rerun():
     return rerun
 
 
-def open_recording(name: str, save: str | Path | None = None, spawn: bool = False):
+def open_recording(name: str, save: str | Path | None = None, spawn: bool = False, blueprint=None):
     """A RecordingStream named ``name`` (its recording id too, so that a file is reproducible),
-    writing to ``save`` (.rrd) and/or a viewer it spawns."""
+    writing to ``save`` (.rrd) and/or a viewer it spawns, with ``blueprint`` (one of
+    :mod:`mvrope.viewer.layout`'s) as the default layout of both."""
     rr = import_rerun()
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=name)
     if save is not None:
         save = Path(save)
         if not save.parent.is_dir():
             raise ConfigError(f"--save {save}: folder {save.parent} does not exist")
-        rec.save(str(save))
+        rec.save(str(save), default_blueprint=blueprint)
     if spawn:
         try:
-            rec.spawn()
+            rec.spawn(default_blueprint=blueprint)
         except Exception as exc:  # no display, no viewer binary: say so in one line
             raise ConfigError(f"could not start the rerun viewer ({exc}); use --save FILE.rrd") from None
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     return rec
+
+
+def log_mask(rec, path: str, mask: np.ndarray) -> None:
+    """An instance mask (ids; colours and labels from the annotation context) over the colour image."""
+    rr = import_rerun()
+    rec.log(path, rr.SegmentationImage(mask, opacity=MASK_OPACITY, draw_order=MASK_DRAW_ORDER))
 
 
 def set_frame_time(rec, frame_index: int, timestamp_s: float) -> None:

@@ -5,7 +5,7 @@ Entities besides the sequence's (:mod:`mvrope.viewer.recording`):
     world/estimate/trajectory         the keyframe path, in the ground truth's world frame (static)
     world/estimate/camera             the estimated keyframe pose at each keyframe
     world/estimate/objects/<id>       each fused object's metric box (static)
-    errors/<category>_<inst_id>/rotation_deg, .../translation_cm
+    errors/rotation_deg/<category>_<inst_id>, errors/translation_cm/...
                                       per keyframe, the error of the object's estimate in that
                                       keyframe (its pose through the estimated camera) against the
                                       ground truth's, rotation about y ignored for symmetric ones
@@ -110,9 +110,8 @@ def log_run(rec, out_dir: str | Path, sequence=None, every: int = 1, point_strid
         else:
             rec.log("world/estimate/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         for category, inst_id, deg, cm in errors[k]:
-            name = f"errors/{category}_{inst_id}"
-            rec.log(f"{name}/rotation_deg", rr.Scalars(deg))
-            rec.log(f"{name}/translation_cm", rr.Scalars(cm))
+            rec.log(f"errors/rotation_deg/{category}_{inst_id}", rr.Scalars(deg))
+            rec.log(f"errors/translation_cm/{category}_{inst_id}", rr.Scalars(cm))
     n_frames = 0
     if sequence is not None:
         seq_objects = read_objects_json(sequence.name) if Path(sequence.name).is_dir() else []

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 
 from mvrope.types import BACKGROUND_ID, Sequence
-from mvrope.viewer.recording import depth_points, import_rerun, log_box, log_camera, set_frame_time
+from mvrope.viewer.recording import depth_points, import_rerun, log_box, log_camera, log_mask, set_frame_time
 
 CATEGORY_COLORS = {"bottle": (31, 119, 180), "bowl": (255, 127, 14), "camera": (44, 160, 44),
                    "can": (214, 39, 40), "laptop": (148, 103, 189), "mug": (140, 86, 75)}
@@ -28,7 +28,7 @@ IMU_DECIMATION = 4
 def instance_annotations(rec, path: str, objects: list[dict]) -> None:
     """Label and colour of each instance id of the masks below ``path`` (static)."""
     rr = import_rerun()
-    infos = [rr.AnnotationInfo(id=BACKGROUND_ID, label="background", color=(0, 0, 0))]
+    infos = [rr.AnnotationInfo(id=BACKGROUND_ID, label="background", color=(0, 0, 0, 0))]
     for o in objects:
         infos.append(rr.AnnotationInfo(id=int(o["inst_id"]), label=f"{o['category']} {o['inst_id']}",
                                        color=CATEGORY_COLORS.get(o["category"], (200, 200, 200))))
@@ -85,7 +85,7 @@ def log_frames(rec, sequence: Sequence, indices: list[int], point_stride: int = 
                 points, colors = depth_points(depth, I.K, T, point_stride, frame.color_rgb)
                 rec.log("world/points", rr.Points3D(points, colors=colors, radii=0.002))
         if frame.mask is not None:
-            rec.log("world/camera/image/mask", rr.SegmentationImage(frame.mask))
+            log_mask(rec, "world/camera/image/mask", frame.mask)
         if frame.nocs is not None:
             nocs = np.where(np.isfinite(frame.nocs), frame.nocs, 0.0)
             rec.log("world/camera/image/nocs", rr.Image((nocs * 255).astype(np.uint8)))

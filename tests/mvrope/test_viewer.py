@@ -30,6 +30,40 @@ def read_rrd(path):
     return entities
 
 
+def read_blueprint_views(path):
+    """[(view kind, origin, contents query)] of the default layout stored in a .rrd file."""
+    reader = rerun.chunk.RrdReader(path)
+    (entry,) = reader.blueprints()
+    views, queries = {}, {}
+    for chunk in reader.store(store=entry).stream():
+        columns = chunk.to_record_batch().to_pydict()
+        if "ViewBlueprint:space_origin" in columns:
+            views[chunk.entity_path] = (columns["ViewBlueprint:class_identifier"][0][0],
+                                        columns["ViewBlueprint:space_origin"][0][0])
+        if "ViewContents:query" in columns:
+            queries[chunk.entity_path.rsplit("/", 1)[0]] = columns["ViewContents:query"][0]
+    return [(kind, origin, queries.get(view, [])) for view, (kind, origin) in views.items()]
+
+
+def assert_every_view_shows_logged_data(path, entities, kinds):
+    """The stored layout has views of ``kinds``, each over a subtree that holds logged entities (a
+    view whose origin or query matches nothing is an empty panel), and no 3D view draws the camera's
+    depth image a second time as rerun's own point cloud (the depth is there as world points)."""
+    views = read_blueprint_views(path)
+    assert {kind for kind, _, _ in views} == kinds
+    for kind, origin, query in views:
+        for rule in query or ["$origin/**"]:
+            if rule.startswith("- "):
+                continue
+            path = "/" + rule.removeprefix("+ ").replace("$origin", origin).strip("/")
+            subtree = path.endswith("/**")
+            path = path.removesuffix("/**")
+            assert "*" not in path, (kind, rule)  # rerun matches ** only at a rule's end
+            assert any(e == path or (subtree and e.startswith(path + "/")) for e in entities), (kind, rule)
+        if kind == "3D":
+            assert f"- {origin}/camera/image/depth" in query
+
+
 @pytest.fixture(scope="module")
 def sequence(tmp_path_factory):
     root = tmp_path_factory.mktemp("view")
@@ -70,6 +104,7 @@ def test_a_saved_sequence_recording_holds_its_frames_ground_truth_and_imu(sequen
     readings = np.loadtxt(sequence / "imu.csv", delimiter=",", comments="#")
     assert len(gyro_x["time"]) == len(range(0, len(readings), 4))
     assert np.allclose([v[0] for v in gyro_x["Scalars:scalars"]], readings[::4, 1], atol=1e-9)
+    assert_every_view_shows_logged_data(rrd, entities, {"3D", "2D", "TimeSeries"})
 
 
 def test_a_saved_run_recording_holds_the_estimate_beside_the_ground_truth(sequence, tmp_path, capsys):
@@ -91,10 +126,11 @@ def test_a_saved_run_recording_holds_the_estimate_beside_the_ground_truth(sequen
         est = np.array(entities["/world/estimate/trajectory"]["LineStrips3D:strips"][0][0])
         assert np.allclose(est, seq.T_world_cam[[0, 2, 4], :3, 3], atol=FLOAT32_TOL)
         # per-object errors over time: the ground-truth NOCS oracle poses each object exactly
-        errors = [e for e in entities if e.startswith("/errors/") and e.endswith("/translation_cm")]
+        errors = [e for e in entities if e.startswith("/errors/translation_cm/")]
         assert len(errors) == len(seq.objects)
         for e in errors:
             assert max(v[0] for v in entities[e]["Scalars:scalars"]) < 0.5  # < 5 mm
+        assert_every_view_shows_logged_data(path, entities, {"3D", "2D", "TimeSeries"})
     live_entities = read_rrd(live)
     assert {"/slam/camera", "/slam/camera/image/rgb", "/slam/map/0", "/slam/map/2"} <= set(live_entities)
 
