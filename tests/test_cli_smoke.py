@@ -1,4 +1,5 @@
-"""Command-line smoke tests: every preset generates; the demo generates, runs and scores."""
+"""Command-line smoke tests: every preset generates; the demo generates, runs and scores, and its
+run and sequence open as rerun recordings."""
 
 import json
 
@@ -45,3 +46,17 @@ def test_demo_runs_the_whole_pipeline_without_oracles_and_prints_the_paper_table
     assert metrics["nocs_map_single_view"]["present_classes"] == metrics["nocs_map"]["present_classes"]
     assert metrics["nocs_map_single_view"]["n_images"] == metrics["nocs_map"]["n_images"] == metrics["n_keyframes"]
     assert len(list((run / "results").glob("*.pkl"))) == metrics["n_keyframes"]
+    # the demo's run and sequence as saved rerun recordings, read back with rerun's own loader
+    # (issue 18): the documented entities, and the stored layout's views all over logged data
+    from rrd_reading import assert_every_view_shows_logged_data, read_rrd
+
+    objects = json.loads((run / "objects.json").read_text())
+    for path, expected in ((run, {"/world/estimate/trajectory", "/world/gt/trajectory", "/world/camera/image/rgb",
+                                  "/world/points", *(f"/world/estimate/objects/{o['id']}" for o in objects)}),
+                           (tmp_path / "sequence", {"/world/camera/image/rgb", "/world/camera/image/nocs",
+                                                    "/world/points", "/imu/gyro/x", "/world/gt/trajectory"})):
+        rrd = tmp_path / f"{path.name}.rrd"
+        assert mvrope_main(["view", str(path), "--save", str(rrd), "--no-progress"]) == 0
+        entities = read_rrd(rrd)
+        assert expected <= set(entities), expected - set(entities)
+        assert_every_view_shows_logged_data(rrd, entities, {"3D", "2D", "TimeSeries"})

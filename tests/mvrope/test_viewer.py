@@ -5,10 +5,10 @@ import json
 
 import numpy as np
 import pytest
-import rerun.chunk
 
 from mvrope.cli import main as mvrope_main
 from mvrope.io.sequence_folder import SequenceFolder
+from rrd_reading import assert_every_view_shows_logged_data, read_rrd
 from tiny_scene import tiny_scene_toml
 
 SCENE_TOML = tiny_scene_toml(21, 6, extra='[sensors]\ndepth = "structure"\nimu = "euroc"\n')
@@ -18,50 +18,6 @@ SEQUENCE_ENTITIES = {"/world", "/world/camera", "/world/camera/image", "/world/c
 """The entities the README lists for a sequence (besides one /world/gt/objects/<id> per instance)."""
 FLOAT32_TOL = 1e-6
 """rerun stores transforms and boxes as float32: values within its rounding of metre-sized numbers."""
-
-
-def read_rrd(path):
-    """{entity path: {column: [values over the rows of every chunk]}} of a .rrd file, read with rerun."""
-    entities = {}
-    for chunk in rerun.chunk.RrdReader(path).store().stream():
-        columns = entities.setdefault(chunk.entity_path, {})
-        for name, values in chunk.to_record_batch().to_pydict().items():
-            columns.setdefault(name, []).extend(values)
-    return entities
-
-
-def read_blueprint_views(path):
-    """[(view kind, origin, contents query)] of the default layout stored in a .rrd file."""
-    reader = rerun.chunk.RrdReader(path)
-    (entry,) = reader.blueprints()
-    views, queries = {}, {}
-    for chunk in reader.store(store=entry).stream():
-        columns = chunk.to_record_batch().to_pydict()
-        if "ViewBlueprint:space_origin" in columns:
-            views[chunk.entity_path] = (columns["ViewBlueprint:class_identifier"][0][0],
-                                        columns["ViewBlueprint:space_origin"][0][0])
-        if "ViewContents:query" in columns:
-            queries[chunk.entity_path.rsplit("/", 1)[0]] = columns["ViewContents:query"][0]
-    return [(kind, origin, queries.get(view, [])) for view, (kind, origin) in views.items()]
-
-
-def assert_every_view_shows_logged_data(path, entities, kinds):
-    """The stored layout has views of ``kinds``, each over a subtree that holds logged entities (a
-    view whose origin or query matches nothing is an empty panel), and no 3D view draws the camera's
-    depth image a second time as rerun's own point cloud (the depth is there as world points)."""
-    views = read_blueprint_views(path)
-    assert {kind for kind, _, _ in views} == kinds
-    for kind, origin, query in views:
-        for rule in query or ["$origin/**"]:
-            if rule.startswith("- "):
-                continue
-            path = "/" + rule.removeprefix("+ ").replace("$origin", origin).strip("/")
-            subtree = path.endswith("/**")
-            path = path.removesuffix("/**")
-            assert "*" not in path, (kind, rule)  # rerun matches ** only at a rule's end
-            assert any(e == path or (subtree and e.startswith(path + "/")) for e in entities), (kind, rule)
-        if kind == "3D":
-            assert f"- {origin}/camera/image/depth" in query
 
 
 @pytest.fixture(scope="module")
