@@ -26,17 +26,7 @@ extras_spec=""
 packages=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libgbm1)
 # open3d's wheel loads libusb-1.0.so.0 at import ("cannot open shared object file" without it).
 [ "$with_bench" = 1 ] && packages+=(libusb-1.0-0)
-missing=()
-if command -v dpkg-query >/dev/null 2>&1; then
-  for p in "${packages[@]}"; do
-    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-  done
-fi
-if [ ${#missing[@]} -gt 0 ]; then
-  echo "setup: installing ${missing[*]}" >&2
-  if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi
-  $sudo apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-fi
+source scripts/apt_missing.sh
+install_missing "${packages[@]}"
 
 python3 -m pip install --quiet --disable-pip-version-check -e ".${extras_spec}"

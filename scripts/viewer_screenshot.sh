@@ -8,16 +8,8 @@ cd "$(dirname "$0")/.."
 demo=${1:-build/demo}
 
 packages=(xvfb xauth mesa-vulkan-drivers libvulkan1)
-missing=()
-for p in "${packages[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  echo "viewer_screenshot: installing ${missing[*]}" >&2
-  if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi
-  $sudo apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-fi
+source scripts/apt_missing.sh
+install_missing "${packages[@]}"
 
 [ -f "$demo/run-depth/metrics.json" ] || mvrope demo --out "$demo"
 rrd="$demo/run-depth.rrd"
