@@ -13,9 +13,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mvrope.types import BACKGROUND_ID, Frame, Keyframe, Sequence
+from mvrope.types import Frame, Keyframe, Sequence
 from mvrope.viewer.recording import depth_points, import_rerun, log_camera, log_mask, set_frame_time
 from mvrope.viewer.run_view import log_run
+from mvrope.viewer.sequence_view import instance_annotations
 
 
 class LiveRunView:
@@ -30,10 +31,8 @@ class LiveRunView:
         """Before the first keyframe: the recording's camera, and the SLAM frame's axes (its
         first keyframe's camera: right, down, forward)."""
         self._K = sequence.intrinsics.K
-        rr = import_rerun()
-        self.rec.log("slam", rr.ViewCoordinates.RDF, static=True)
-        self.rec.log("slam/camera/image/mask", rr.AnnotationContext(
-            [rr.AnnotationInfo(id=BACKGROUND_ID, label="background", color=(0, 0, 0, 0))]), static=True)
+        self.rec.log("slam", import_rerun().ViewCoordinates.RDF, static=True)
+        instance_annotations(self.rec, "slam/camera/image/mask", [])  # predicted ids: background only
 
     def keyframe(self, keyframe: Keyframe, frame: Frame) -> None:
         rr = import_rerun()

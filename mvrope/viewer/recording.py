@@ -24,9 +24,8 @@ from mvrope.geometry.camera import backproject_pixels
 
 APPLICATION_ID = "mvrope"
 MASK_OPACITY = 0.45
-"""Instance masks are drawn over the colour image at this opacity (background transparent)."""
-MASK_DRAW_ORDER = 10.0
-"""Above the colour image's (rerun draws the segmentation below it by default)."""
+"""Instance masks are drawn over the colour image at this opacity (their background transparent,
+:func:`mvrope.viewer.sequence_view.instance_annotations`), so the colour shows through."""
 
 
 def import_rerun():
@@ -62,7 +61,7 @@ def open_recording(name: str, save: str | Path | None = None, spawn: bool = Fals
 def log_mask(rec, path: str, mask: np.ndarray) -> None:
     """An instance mask (ids; colours and labels from the annotation context) over the colour image."""
     rr = import_rerun()
-    rec.log(path, rr.SegmentationImage(mask, opacity=MASK_OPACITY, draw_order=MASK_DRAW_ORDER))
+    rec.log(path, rr.SegmentationImage(mask, opacity=MASK_OPACITY))
 
 
 def set_frame_time(rec, frame_index: int, timestamp_s: float) -> None:
