@@ -39,10 +39,10 @@ def assert_every_view_shows_logged_data(path, entities, kinds):
         for rule in query or ["$origin/**"]:
             if rule.startswith("- "):
                 continue
-            path = "/" + rule.removeprefix("+ ").replace("$origin", origin).strip("/")
-            subtree = path.endswith("/**")
-            path = path.removesuffix("/**")
-            assert "*" not in path, (kind, rule)  # rerun matches ** only at a rule's end
-            assert any(e == path or (subtree and e.startswith(path + "/")) for e in entities), (kind, rule)
+            target = "/" + rule.removeprefix("+ ").replace("$origin", origin).strip("/")
+            subtree = target.endswith("/**")
+            target = target.removesuffix("/**")
+            assert "*" not in target, (kind, rule)  # rerun matches ** only at a rule's end
+            assert any(e == target or (subtree and e.startswith(target + "/")) for e in entities), (kind, rule)
         if kind == "3D":
             assert f"- {origin}/camera/image/depth" in query
